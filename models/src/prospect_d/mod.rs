@@ -103,6 +103,7 @@ use crate::model::{
 };
 use crate::scalar::Real;
 use crate::special::expint::{e3_fast, expn_fast, expn_small_with_ln};
+use crate::special::fastmath::{exp_fast, exp_in_domain, ln_fast, ln_in_domain};
 use std::f64::consts::FRAC_PI_2;
 
 /// Number of bands of the table (400–2500 nm at 1 nm).
@@ -874,7 +875,8 @@ fn leaf_core<T: Real>(band: &Band, n: T, c: [T; 6], talf: T) -> (T, T) {
 
 /// Leaf reflectance and transmittance at all 2101 bands (400–2500 nm, see [`wavelengths`]),
 /// written into `refl` and `trans`: the fast path for full spectra (no allocation, interface
-/// terms precomputed; the same numbers as [`ProspectD`]'s `eval`, bit for bit).
+/// terms precomputed, AVX2 where the CPU has it; the same numbers as [`ProspectD`]'s `eval` to a
+/// few ulps: its ln/exp are the vectorizable [`crate::special::fastmath`] ones).
 ///
 /// # Errors
 /// [`ModelError::Shape`] unless both buffers hold [`N_BANDS`] values;
@@ -896,7 +898,35 @@ pub fn spectrum(p: &ProspectParams, refl: &mut [f64], trans: &mut [f64]) -> Resu
     }
     p.validate()?;
     let tb = table::table().map_err(ModelError::Shape)?;
-    let col = &tb.cols;
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        unsafe { spectrum_avx2(p, &tb.cols, refl, trans) };
+        return Ok(());
+    }
+    spectrum_chunks(p, &tb.cols, refl, trans);
+    Ok(())
+}
+
+/// [`spectrum_chunks`] compiled for AVX2 (4-wide vectors; no FMA contraction, so the same
+/// roundings as the portable build).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn spectrum_avx2(
+    p: &ProspectParams,
+    col: &table::Columns,
+    refl: &mut [f64],
+    trans: &mut [f64],
+) {
+    spectrum_chunks(p, col, refl, trans)
+}
+
+/// The band loop of [`spectrum`] over validated parameters and full-size buffers.
+#[inline(always)]
+fn spectrum_chunks(p: &ProspectParams, col: &table::Columns, refl: &mut [f64], trans: &mut [f64]) {
     let c = [p.cab, p.car, p.anth, p.cbrown, p.cw, p.cm];
     let inv_n = p.n.recip();
     let m = p.n - 1.0;
@@ -911,7 +941,8 @@ pub fn spectrum(p: &ProspectParams, refl: &mut [f64], trans: &mut [f64]) -> Resu
         (s * s, c)
     };
     // The bands go through in chunks, one stage at a time over a chunk, with the same per-band
-    // operations in the same order as `leaf_core` (hence the same results, bit for bit). One
+    // operations in the same order as `leaf_core` (hence the same results up to the last bits of
+    // ln/exp). One
     // band's stages form a long dependency chain; short independent loops let the CPU overlap
     // bands, and the branch-free stages vectorize. The rare cases (K = 0, K ≥ 1/4 for τ;
     // K = 0, t = 0, ε < 1e−3 for the pile) are redone by the general per-band functions.
@@ -927,6 +958,7 @@ pub fn spectrum(p: &ProspectParams, refl: &mut [f64], trans: &mut [f64]) -> Resu
         [0.0; CHUNK],
     );
     let (mut am1, mut bb, mut xs) = ([0.0; CHUNK], [0.0; CHUNK], [0.0; CHUNK]);
+    let mut ex = [0.0; CHUNK];
     let (mut nr, mut nt, mut den) = ([0.0; CHUNK], [0.0; CHUNK], [0.0; CHUNK]);
     for (start, (refl, trans)) in (0..N_BANDS)
         .step_by(CHUNK)
@@ -942,13 +974,13 @@ pub fn spectrum(p: &ProspectParams, refl: &mut [f64], trans: &mut [f64]) -> Resu
         }
         // τ = 2E₃(K): the series for 0 < K < 1/4 on every band, then the other cases.
         for (l, &k) in xs[..len].iter_mut().zip(&kk[..len]) {
-            *l = k.ln();
+            *l = ln_fast(k);
         }
         for (tu, (&k, &l)) in tau[..len].iter_mut().zip(kk[..len].iter().zip(&xs[..len])) {
             *tu = 2.0 * expn_small_with_ln(3, k, l);
         }
         for (tu, &k) in tau[..len].iter_mut().zip(&kk[..len]) {
-            if !(k > 0.0 && k < 0.25) {
+            if !(ln_in_domain(k) && k < 0.25) {
                 *tu = layer_transmission(k);
             }
         }
@@ -977,19 +1009,20 @@ pub fn spectrum(p: &ProspectParams, refl: &mut [f64], trans: &mut [f64]) -> Resu
             bb[i] = b1 + 1.0;
         }
         for (x, &bi) in xs[..len].iter_mut().zip(&bb[..len]) {
-            *x = -(m * bi.ln());
+            *x = -(m * ln_fast(bi));
         }
-        for x in xs[..len].iter_mut() {
-            *x = x.exp();
+        for (e, &x) in ex[..len].iter_mut().zip(&xs[..len]) {
+            *e = exp_fast(x);
         }
         for i in 0..len {
-            let f = stokes_fraction(am1[i], xs[i]);
+            let f = stokes_fraction(am1[i], ex[i]);
             (nr[i], nt[i], den[i]) = (f.nr, f.nt, f.den);
         }
         // Pile, the other cases.
         for i in 0..len {
             let k0 = kk[i] == 0.0;
-            if k0 || t[i] == 0.0 || eps[i] < PILE_SERIES_BELOW || !bb[i].is_finite() {
+            let fast_ok = ln_in_domain(bb[i]) && exp_in_domain(xs[i]);
+            if k0 || t[i] == 0.0 || eps[i] < PILE_SERIES_BELOW || !fast_ok {
                 let f = pile_fraction(r[i], t[i], eps[i], m, k0);
                 (nr[i], nt[i], den[i]) = (f.nr, f.nt, f.den);
             }
@@ -1011,7 +1044,6 @@ pub fn spectrum(p: &ProspectParams, refl: &mut [f64], trans: &mut [f64]) -> Resu
             (refl[i], trans[i]) = combine(&q, &f);
         }
     }
-    Ok(())
 }
 
 /// The registry entry: PROSPECT-D leaf reflectance and transmittance per wavelength.

@@ -590,7 +590,7 @@ fn prospect_jacobian_at_zero_absorption_includes_absorption() {
 }
 
 #[test]
-fn prospect_spectrum_matches_eval_bitwise() {
+fn prospect_spectrum_matches_eval_to_ulps() {
     let mut g = Lcg(0x5eed_0003);
     let mut sets = vec![
         ProspectParams::default().to_array(),
@@ -608,12 +608,17 @@ fn prospect_spectrum_matches_eval_bitwise() {
         let (r, t) = spectrum_of(p);
         let mut o = vec![0.0; 2 * N_BANDS];
         ProspectD.eval(p, &gs, &mut o).unwrap();
+        // The fast path's vectorized ln/exp (fdlibm, < 1 ulp) differ from libm's in the last
+        // bit now and then; through x = b^(−m) a value v carries that as ~|ln v| ulps (the
+        // condition number of exp), so the bound is 4ε(1 + |ln v|) relative.
         for i in 0..N_BANDS {
-            assert_eq!(
-                (r[i], t[i]),
-                (o[2 * i], o[2 * i + 1]),
-                "band {i}, p = {p:?}"
-            );
+            for (a, b) in [(r[i], o[2 * i]), (t[i], o[2 * i + 1])] {
+                let tol = 4.0 * f64::EPSILON * (1.0 + b.abs().max(1e-300).ln().abs());
+                assert!(
+                    (a - b).abs() <= tol * b.abs().max(1e-300),
+                    "band {i}, p = {p:?}: {a:e} vs {b:e}"
+                );
+            }
         }
         // eval_dual's values are the same numbers too.
         let pd: Vec<Dual> = p.iter().map(|&x| Dual::var(x)).collect();

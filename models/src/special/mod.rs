@@ -2,4 +2,5 @@
 //! each with its derivative so dual numbers pass through via [`crate::scalar::Real::chain`].
 
 pub mod expint;
+pub mod fastmath;
 pub mod marcum;
