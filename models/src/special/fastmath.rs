@@ -15,23 +15,24 @@
 /// (ties to even), and the integer then sits in the low mantissa bits.
 const MAGIC: f64 = 6_755_399_441_055_744.0;
 
-const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-01;
-const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
-const INV_LN2: f64 = 1.442_695_040_888_963_387_00e+00;
+/// fdlibm constants, as its hex bit patterns (decimal in the comments).
+const LN2_HI: f64 = f64::from_bits(0x3fe62e42fee00000); // 6.93147180369123816490e-01
+const LN2_LO: f64 = f64::from_bits(0x3dea39ef35793c76); // 1.90821492927058770002e-10
+const INV_LN2: f64 = std::f64::consts::LOG2_E;
 
-const LG1: f64 = 6.666_666_666_666_735_130e-01;
-const LG2: f64 = 3.999_999_999_940_941_908e-01;
-const LG3: f64 = 2.857_142_874_366_239_149e-01;
-const LG4: f64 = 2.222_219_843_214_978_396e-01;
-const LG5: f64 = 1.818_357_216_161_805_012e-01;
-const LG6: f64 = 1.531_383_769_920_937_332e-01;
-const LG7: f64 = 1.479_819_860_511_658_591e-01;
+const LG1: f64 = f64::from_bits(0x3fe5555555555593); // 6.666666666666735130e-01
+const LG2: f64 = f64::from_bits(0x3fd999999997fa04); // 3.999999999940941908e-01
+const LG3: f64 = f64::from_bits(0x3fd2492494229359); // 2.857142874366239149e-01
+const LG4: f64 = f64::from_bits(0x3fcc71c51d8e78af); // 2.222219843214978396e-01
+const LG5: f64 = f64::from_bits(0x3fc7466496cb03de); // 1.818357216161805012e-01
+const LG6: f64 = f64::from_bits(0x3fc39a09d078c69f); // 1.531383769920937332e-01
+const LG7: f64 = f64::from_bits(0x3fc2f112df3e5244); // 1.479819860511658591e-01
 
-const P1: f64 = 1.666_666_666_666_660_190_37e-01;
-const P2: f64 = -2.777_777_777_701_559_338_42e-03;
-const P3: f64 = 6.613_756_321_437_934_361_17e-05;
-const P4: f64 = -1.653_390_220_546_525_153_90e-06;
-const P5: f64 = 4.138_136_797_057_238_460_39e-08;
+const P1: f64 = f64::from_bits(0x3fc555555555553e); // 1.66666666666666019037e-01
+const P2: f64 = f64::from_bits(0xbf66c16c16bebd93); // -2.77777777770155933842e-03
+const P3: f64 = f64::from_bits(0x3f11566aaf25de2c); // 6.61375632143793436117e-05
+const P4: f64 = f64::from_bits(0xbebbbd41c5d26bf1); // -1.65339022054652515390e-06
+const P5: f64 = f64::from_bits(0x3e66376972bea4d0); // 4.13813679705723846039e-08
 
 /// Whether [`ln_fast`] is valid at `x`: positive, normal, finite.
 #[inline]
