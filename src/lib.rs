@@ -17,6 +17,7 @@
 pub use cuticle_models as models;
 
 pub mod acquire;
+pub mod batch;
 pub mod data;
 
 pub mod demo;
@@ -33,5 +34,9 @@ pub mod problem;
 pub mod python;
 pub mod reduce;
 pub mod registry;
+pub mod sample;
 pub mod solve;
 pub mod table;
+
+#[cfg(test)]
+mod jobs_tests;

@@ -69,6 +69,19 @@ pub fn reflectance_air<T: Real>(n: T, k: T, theta: T) -> (T, T) {
     (rs.norm_sqr(), rp.norm_sqr())
 }
 
+/// Power reflectances `(R_s, R_p)` from air onto a real index `n` at the angle with cosine
+/// `cos_t` and squared sine `sin2_t` (real arithmetic: for callers that have the angle's
+/// trigonometry, not the angle). Same values as [`reflectance_air`] with `k = 0` to rounding.
+#[inline]
+pub fn reflectance_air_real<T: Real>(n: T, cos_t: f64, sin2_t: f64) -> (T, T) {
+    let n2 = n * n;
+    let w = (n2 - sin2_t).sqrt(); // n cos θt
+    let rs = (-w + cos_t) / (w + cos_t);
+    let nc = n2 * cos_t;
+    let rp = (nc - w) / (nc + w);
+    (rs * rs, rp * rp)
+}
+
 /// Unpolarized reflectance `F = (R_s + R_p)/2` from air onto a real index `n` at `theta` (rad).
 #[inline]
 pub fn unpolarized_air<T: Real>(n: T, theta: T) -> T {

@@ -73,6 +73,7 @@ use crate::model::{
 };
 use crate::scalar::Real;
 use crate::{cook_torrance, fresnel, ghs, polarization, prospect_d, roughness, thin_film};
+use std::collections::HashMap;
 use std::f64::consts::PI;
 
 /// Reference wavelength of the n_w law (nm).
@@ -105,6 +106,25 @@ pub fn surface_reflectance<T: Real>(
     } else {
         fresnel::reflectance_air(n_w, T::cst(0.0), theta)
     }
+}
+
+/// [`surface_reflectance`] at the facet angle θa given by `cos2a` = cos 2θa: the bare interface
+/// by real arithmetic from cos θa = √((1 + cos 2θa)/2) and sin²θa = (1 − cos 2θa)/2 (no
+/// inverse cosine), the film (or an index below 1) through θa itself.
+#[inline]
+fn surface_reflectance_half_angle<T: Real>(
+    n_w: T,
+    thickness_nm: T,
+    n_sub: T,
+    cos2a: f64,
+    lambda_nm: f64,
+) -> (T, T) {
+    let sin2 = 0.5 * (1.0 - cos2a);
+    if thickness_nm.re() > 0.0 || n_w.re() * n_w.re() < sin2 {
+        let theta_a = 0.5 * cos2a.acos();
+        return surface_reflectance(n_w, thickness_nm, n_sub, T::cst(theta_a), lambda_nm);
+    }
+    fresnel::reflectance_air_real(n_w, (0.5 * (1.0 + cos2a)).sqrt(), sin2)
 }
 
 /// The seven additive channel outputs from (brf_s, brf_p, Q, U, brf_pol).
@@ -651,38 +671,58 @@ impl GhsPol {
     ) -> Result<(), ModelError> {
         check_shapes(self.id(), p, GP_PARAMS.len(), geoms, out, GP_OUTPUTS.len())?;
         let (sig, lc, n_w0, slope, d, n_sub) = (p[0], p[1], p[2], p[3], p[4], p[5]);
-        // Cache of incidences: (λ, θi) → GHS state and F(θi).
-        let mut cache: Vec<((f64, f64), ghs::GhsIncidence<T>, T)> = Vec::new();
+        // Incidences (λ, θi) → GHS state, F(θi) and n_w(λ); the last hit is tried first (cubes
+        // come band by band or angle by angle), then the index.
+        let mut index: HashMap<(u64, u64), usize> = HashMap::new();
+        let mut cache: Vec<(ghs::GhsIncidence<T>, T, T)> = Vec::new();
+        let mut last: Option<((u64, u64), usize)> = None;
         for (g, o) in geoms.iter().zip(out.chunks_exact_mut(GP_OUTPUTS.len())) {
-            let key = (g.wavelength_nm, g.theta_i);
-            let idx = match cache.iter().position(|(k, _, _)| *k == key) {
-                Some(i) => i,
-                None => {
-                    let inc =
-                        ghs::GhsIncidence::new(sig, lc, g.theta_i, g.wavelength_nm, ghs::K_RTOL)?;
-                    let n_w = wax_index(n_w0, slope, g.wavelength_nm);
-                    let (rs, rp) =
-                        surface_reflectance(n_w, d, n_sub, T::cst(g.theta_i), g.wavelength_nm);
-                    cache.push((key, inc, (rs + rp) * 0.5));
-                    cache.len() - 1
-                }
+            let key = (g.wavelength_nm.to_bits(), g.theta_i.to_bits());
+            let idx = match last {
+                Some((k, i)) if k == key => i,
+                _ => match index.get(&key) {
+                    Some(&i) => i,
+                    None => {
+                        let inc = ghs::GhsIncidence::new(
+                            sig,
+                            lc,
+                            g.theta_i,
+                            g.wavelength_nm,
+                            ghs::K_RTOL,
+                        )?;
+                        let n_w = wax_index(n_w0, slope, g.wavelength_nm);
+                        let (rs, rp) =
+                            surface_reflectance(n_w, d, n_sub, T::cst(g.theta_i), g.wavelength_nm);
+                        cache.push((inc, (rs + rp) * 0.5, n_w));
+                        index.insert(key, cache.len() - 1);
+                        cache.len() - 1
+                    }
+                },
             };
-            let (_, inc, f_i) = &cache[idx];
-            let asf = inc.asf(g.theta_r, g.phi);
+            last = Some((key, idx));
+            let (inc, f_i, n_w) = &cache[idx];
+            // One set of sines and cosines for the lobe, the facet angle and the rotation.
+            let (si, ci) = g.theta_i.sin_cos();
+            let (sr, cr) = g.theta_r.sin_cos();
+            let (sp, cp) = g.phi.sin_cos();
+            let rho = {
+                let (da, db) = (sr * cp + si, sr * sp);
+                (da * da + db * db).sqrt()
+            };
+            let asf = inc.asf_at(cr, rho);
             let i = *f_i * asf * PI;
-            // Polarization of the facet mapping the source to the view (θa, ψ).
-            let cos2a =
-                g.theta_i.cos() * g.theta_r.cos() + g.theta_i.sin() * g.theta_r.sin() * g.phi.cos();
-            let theta_a = 0.5 * cos2a.clamp(-1.0, 1.0).acos();
-            let n_w = wax_index(n_w0, slope, g.wavelength_nm);
-            let (rs, rp) = surface_reflectance(n_w, d, n_sub, T::cst(theta_a), g.wavelength_nm);
+            // Polarization of the facet mapping the source to the view: cos 2θa = ωi·ωr.
+            let cos2a = (ci * cr + si * sr * cp).clamp(-1.0, 1.0);
+            let (rs, rp) = surface_reflectance_half_angle(*n_w, d, n_sub, cos2a, g.wavelength_nm);
             let den = rs + rp;
             let q_spec = if den.re() > 0.0 {
                 (rs - rp) / den
             } else {
                 T::cst(0.0)
             };
-            let (c2, s2) = polarization::facet_rotation(g.theta_i, g.theta_r, g.phi);
+            let c = |v: f64| T::cst(v);
+            let (c2, s2) =
+                polarization::facet_rotation_trig([c(si), c(ci)], [c(sr), c(cr)], [c(sp), c(cp)]);
             let qf = -(q_spec * i);
             let (q, u) = (qf * c2, qf * s2);
             channels(o, i - q, i + q, q, u, q_spec * i);

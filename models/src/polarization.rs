@@ -33,8 +33,15 @@ use crate::scalar::Real;
 pub fn facet_rotation<T: Real>(theta_i: T, theta_r: T, phi: T) -> (T, T) {
     let (si, ci) = (theta_i.sin(), theta_i.cos());
     let (sr, cr) = (theta_r.sin(), theta_r.cos());
+    facet_rotation_trig([si, ci], [sr, cr], [phi.sin(), phi.cos()])
+}
+
+/// [`facet_rotation`] from `[sin, cos]` of θi, θr and φ (for callers that already have them).
+#[inline]
+pub fn facet_rotation_trig<T: Real>(i: [T; 2], r: [T; 2], phi: [T; 2]) -> (T, T) {
+    let ([si, ci], [sr, cr], [sphi, cphi]) = (i, r, phi);
     let wr = [sr, T::cst(0.0), cr];
-    let h = [si * phi.cos() + sr, si * phi.sin(), ci + cr];
+    let h = [si * cphi + sr, si * sphi, ci + cr];
     // n_f = ω_r × h; n_c = ŷ (normal of the view plane).
     let nf = [
         wr[1] * h[2] - wr[2] * h[1],

@@ -42,6 +42,12 @@ pub trait Real:
     fn eps(self) -> f64;
     /// `g(self)` for a function `g` with `g(re) = f0` and `g'(re) = df` (chain rule).
     fn chain(self, f0: f64, df: f64) -> Self;
+    /// [`Real::chain`] with the derivative computed only when the scalar carries one (so an
+    /// `f64` pass skips a costly `g'`, e.g. the I₁ Bessel function behind d(e^{−x}I₀)/dx).
+    #[inline]
+    fn chain_lazy(self, f0: f64, df: impl FnOnce() -> f64) -> Self {
+        self.chain(f0, df())
+    }
 
     /// Square root.
     fn sqrt(self) -> Self {
@@ -156,6 +162,10 @@ impl Real for f64 {
     }
     #[inline]
     fn chain(self, f0: f64, _df: f64) -> Self {
+        f0
+    }
+    #[inline]
+    fn chain_lazy(self, f0: f64, _df: impl FnOnce() -> f64) -> Self {
         f0
     }
     #[inline]

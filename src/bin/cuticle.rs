@@ -98,35 +98,59 @@ enum Cmd {
         bands: Option<String>,
     },
     /// Fit a model to a dataset with bounded Levenberg–Marquardt; report values ± stderr.
+    /// DATASET may be a folder of datasets (sub-folders or CSV files): every leaf is fitted in
+    /// parallel into one table plus the per-species summary (thesis Table 6 form).
     Fit {
-        /// Dataset folder or CSV in the data-layer schema.
+        /// Dataset folder or CSV in the data-layer schema, or a folder of them.
         dataset: PathBuf,
-        /// Model id.
-        #[arg(long)]
-        model: String,
-        /// Vary these parameters (comma separated); default: sigma_nm/slope and per-band ones.
-        #[arg(long, value_delimiter = ',')]
-        free: Vec<String>,
-        /// Vary these parameters per band (comma separated).
-        #[arg(long = "per-band", value_delimiter = ',')]
-        per_band: Vec<String>,
-        /// Hold a parameter: NAME=VALUE, repeatable.
-        #[arg(long = "fix", value_name = "NAME=VALUE")]
-        fix: Vec<String>,
-        /// Start value: NAME=VALUE, repeatable.
-        #[arg(long = "start", value_name = "NAME=VALUE")]
-        start: Vec<String>,
-        /// Bounds: NAME=LO:HI, repeatable.
-        #[arg(long = "bounds", value_name = "NAME=LO:HI")]
-        bounds: Vec<String>,
-        /// Fit only these channels (comma separated: total, s, p, stokes_q, stokes_u, pol,
-        /// unpol); default: s,p when present, else total (channels of one geometry share frames,
-        /// so fit an independent subset).
-        #[arg(long, value_delimiter = ',')]
-        channels: Vec<String>,
+        #[command(flatten)]
+        setup: SetupArgs,
         /// Report format.
         #[arg(long, value_enum, default_value = "text")]
         format: ReportFormat,
+        /// Batch mode: write the per-leaf table here (CSV, atomically) and the species table
+        /// beside it (`<name>.species.csv`).
+        #[arg(long, value_name = "FILE.csv")]
+        out: Option<PathBuf>,
+    },
+    /// Sample the posterior (affine-invariant ensemble MCMC started at the LM mode): medians,
+    /// 68 % / 95 % credible intervals, τ, ESS, R̂; chains saved append-only with --chains.
+    Sample {
+        /// Dataset folder or CSV in the data-layer schema.
+        dataset: PathBuf,
+        #[command(flatten)]
+        setup: SetupArgs,
+        /// Prior: NAME=normal(mean,sd) | lognormal(mu,sigma) | uniform(lo,hi) | halfcauchy(s) |
+        /// truncnormal(mean,sd,lo,hi); repeatable. Others: uniform over their bounds.
+        #[arg(long = "prior", value_name = "NAME=FAMILY(ARGS)")]
+        prior: Vec<String>,
+        /// Walkers (default max(32, 4·dim)).
+        #[arg(long)]
+        walkers: Option<usize>,
+        /// Most steps; the run stops earlier once it is longer than --tau-factor·τ, τ stable.
+        #[arg(long, default_value_t = 20_000)]
+        steps: u64,
+        /// Stop rule: chain length in units of τ (0: always run --steps).
+        #[arg(long, default_value_t = 50.0)]
+        tau_factor: f64,
+        /// Burn-in steps (default 2τ, at least 10 % of the run).
+        #[arg(long)]
+        burn: Option<u64>,
+        /// Seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Folder for chain.csv (append-only), state.json and summary.json.
+        #[arg(long, value_name = "DIR")]
+        chains: Option<PathBuf>,
+        /// Continue the run saved in --chains.
+        #[arg(long)]
+        resume: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+        /// Report format.
+        #[arg(long, value_enum, default_value = "text")]
+        format: ListFormat,
     },
     /// Studies that chart speed against accuracy.
     Study {
@@ -173,6 +197,78 @@ enum Cmd {
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
     },
+}
+
+/// The parameter set-up shared by `fit` and `sample`.
+#[derive(clap::Args)]
+struct SetupArgs {
+    /// Model id.
+    #[arg(long)]
+    model: String,
+    /// Vary these parameters (comma separated); default: sigma_nm/slope and per-band ones.
+    #[arg(long, value_delimiter = ',')]
+    free: Vec<String>,
+    /// Vary these parameters per band (comma separated).
+    #[arg(long = "per-band", value_delimiter = ',')]
+    per_band: Vec<String>,
+    /// Hold a parameter: NAME=VALUE, repeatable.
+    #[arg(long = "fix", value_name = "NAME=VALUE")]
+    fix: Vec<String>,
+    /// Start value: NAME=VALUE, repeatable.
+    #[arg(long = "start", value_name = "NAME=VALUE")]
+    start: Vec<String>,
+    /// Bounds: NAME=LO:HI, repeatable.
+    #[arg(long = "bounds", value_name = "NAME=LO:HI")]
+    bounds: Vec<String>,
+    /// Fit only these channels (comma separated: total, s, p, stokes_q, stokes_u, pol,
+    /// unpol); default: s,p when present, else total (channels of one geometry share frames,
+    /// so fit an independent subset).
+    #[arg(long, value_delimiter = ',')]
+    channels: Vec<String>,
+}
+
+impl SetupArgs {
+    fn channels(&self) -> Result<Vec<cuticle::data::Channel>> {
+        self.channels
+            .iter()
+            .map(|c| {
+                cuticle::data::Channel::parse(c).ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "--channels: `{c}` is not a channel (total, s, p, stokes_q, stokes_u, pol, unpol)"
+                    )
+                })
+            })
+            .collect()
+    }
+
+    fn spec(&self) -> Result<cuticle::fit::FitSpec> {
+        let parse_bound = |t: &String| -> Result<(String, f64, f64)> {
+            let bad =
+                || anyhow::anyhow!("--bounds `{t}`: expected NAME=LO:HI, e.g. sigma_nm=10:250");
+            let (n, r) = t.split_once('=').ok_or_else(bad)?;
+            let (lo, hi) = r.split_once(':').ok_or_else(bad)?;
+            Ok((
+                n.trim().to_string(),
+                lo.trim().parse().map_err(|_| bad())?,
+                hi.trim().parse().map_err(|_| bad())?,
+            ))
+        };
+        Ok(cuticle::fit::FitSpec {
+            free: self.free.clone(),
+            per_band: self.per_band.clone(),
+            fixed: self
+                .fix
+                .iter()
+                .map(|s| parse_assignment(s))
+                .collect::<Result<_, _>>()?,
+            start: self
+                .start
+                .iter()
+                .map(|s| parse_assignment(s))
+                .collect::<Result<_, _>>()?,
+            bounds: self.bounds.iter().map(parse_bound).collect::<Result<_>>()?,
+        })
+    }
 }
 
 #[derive(Subcommand)]
@@ -391,63 +487,122 @@ fn run(cli: Cli) -> Result<()> {
         }
         Cmd::Fit {
             dataset,
-            model,
-            free,
-            per_band,
-            fix,
-            start,
-            bounds,
-            channels,
+            setup,
             format,
+            out,
         } => {
-            let m = reg.get(&model)?;
-            let ds = cuticle::data::Dataset::load(&dataset)?;
-            let mut chans = Vec::new();
-            for c in &channels {
-                chans.push(cuticle::data::Channel::parse(c).ok_or_else(|| {
-                    anyhow::anyhow!("--channels: `{c}` is not a channel (total, s, p, stokes_q, stokes_u, pol, unpol)")
-                })?);
-            }
-            if chans.is_empty() {
-                let has = |c: cuticle::data::Channel| ds.channel().contains(&c);
-                chans = if has(cuticle::data::Channel::S) && has(cuticle::data::Channel::P) {
-                    vec![cuticle::data::Channel::S, cuticle::data::Channel::P]
-                } else {
-                    vec![cuticle::data::Channel::Total]
+            let m = reg.get(&setup.model)?;
+            let chans = setup.channels()?;
+            let spec = setup.spec()?;
+            let batch_paths = if !cuticle::batch::is_dataset(&dataset) {
+                Some(cuticle::batch::discover(&dataset)?)
+            } else {
+                None
+            };
+            let ds = match &batch_paths {
+                Some(_) => None,
+                None => Some(cuticle::data::Dataset::load(&dataset)?),
+            };
+            let many_leaves = ds.as_ref().is_some_and(|d| d.leaf_ids().len() > 1);
+            if batch_paths.is_some() || many_leaves {
+                let paths = batch_paths.unwrap_or_else(|| vec![dataset.clone()]);
+                let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
+                let progress = |done: usize, total: usize| {
+                    if tty {
+                        eprint!("\rfitted {done}/{total} leaves");
+                        if done == total {
+                            eprintln!();
+                        }
+                    }
                 };
+                let rep = cuticle::batch::fit_datasets(&paths, m, &spec, &chans, &progress)?;
+                if let Some(o) = &out {
+                    write_atomic(o, |w| Ok(w.write_all(rep.leaves_csv().as_bytes())?))?;
+                    let sp = o.with_extension("species.csv");
+                    write_atomic(&sp, |w| Ok(w.write_all(rep.species_csv().as_bytes())?))?;
+                    eprintln!("wrote {} and {}", o.display(), sp.display());
+                }
+                match format {
+                    ReportFormat::Text | ReportFormat::Brief => print!("{}", rep.text()),
+                    ReportFormat::Json => println!("{}", serde_json::to_string_pretty(&rep)?),
+                }
+                return Ok(());
             }
-            let ds = ds.filter(|r| chans.contains(&r.channel));
-            let names: Vec<&str> = m.outputs().iter().map(|o| o.name).collect();
-            let obs = ds.to_observations(&names)?;
-            let parse_bound = |t: &String| -> Result<(String, f64, f64)> {
-                let bad =
-                    || anyhow::anyhow!("--bounds `{t}`: expected NAME=LO:HI, e.g. sigma_nm=10:250");
-                let (n, r) = t.split_once('=').ok_or_else(bad)?;
-                let (lo, hi) = r.split_once(':').ok_or_else(bad)?;
-                Ok((
-                    n.trim().to_string(),
-                    lo.trim().parse().map_err(|_| bad())?,
-                    hi.trim().parse().map_err(|_| bad())?,
-                ))
-            };
-            let spec = cuticle::fit::FitSpec {
-                free,
-                per_band,
-                fixed: fix
-                    .iter()
-                    .map(|s| parse_assignment(s))
-                    .collect::<Result<_, _>>()?,
-                start: start
-                    .iter()
-                    .map(|s| parse_assignment(s))
-                    .collect::<Result<_, _>>()?,
-                bounds: bounds.iter().map(parse_bound).collect::<Result<_>>()?,
-            };
+            if out.is_some() {
+                anyhow::bail!(
+                    "--out is for folders of leaves; for one dataset use --format json and redirect"
+                );
+            }
+            let ds = ds.ok_or_else(|| anyhow::anyhow!("internal: no dataset"))?;
+            let obs = cuticle::batch::observations_for(&ds, m.as_ref(), &chans)?;
             let f = cuticle::fit::fit_lm(m, obs, &spec)?;
             match format {
                 ReportFormat::Text => print!("{}", f.full()),
                 ReportFormat::Brief => println!("{}", f.brief()),
                 ReportFormat::Json => println!("{}", serde_json::to_string_pretty(&f)?),
+            }
+        }
+        Cmd::Sample {
+            dataset,
+            setup,
+            prior,
+            walkers,
+            steps,
+            tau_factor,
+            burn,
+            seed,
+            chains,
+            resume,
+            quiet,
+            format,
+        } => {
+            let m = reg.get(&setup.model)?;
+            let chans = setup.channels()?;
+            let ds = cuticle::data::Dataset::load(&dataset)?;
+            if ds.leaf_ids().len() > 1 {
+                anyhow::bail!(
+                    "dataset `{}` holds {} leaves ({}…); sample one leaf at a time (split the file by leaf_id)",
+                    dataset.display(),
+                    ds.leaf_ids().len(),
+                    ds.leaf_ids()[0]
+                );
+            }
+            let obs = cuticle::batch::observations_for(&ds, m.as_ref(), &chans)?;
+            let priors = prior
+                .iter()
+                .map(|t| {
+                    let (n, f) = t.split_once('=').ok_or_else(|| {
+                        anyhow::anyhow!("--prior `{t}`: expected NAME=FAMILY(ARGS), e.g. sigma_nm=normal(70,10)")
+                    })?;
+                    let p = cuticle::problem::Prior::parse(f)
+                        .map_err(|e| anyhow::anyhow!("--prior `{t}`: {e}"))?;
+                    Ok((n.trim().to_string(), p))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            if !(tau_factor.is_finite() && tau_factor >= 0.0) {
+                anyhow::bail!("--tau-factor {tau_factor}: give a number ≥ 0 (50 is emcee's advice; 0 runs all --steps)");
+            }
+            let spec = cuticle::sample::SampleSpec {
+                fit: setup.spec()?,
+                priors,
+                walkers,
+                max_steps: steps,
+                tau_factor,
+                burn,
+                seed,
+                chain_dir: chains,
+                resume,
+                progress: !quiet && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+            };
+            let r = cuticle::sample::sample(m, obs, &spec)?;
+            match format {
+                ListFormat::Text => {
+                    print!("{}", r.table());
+                    for f in &r.files {
+                        println!("  wrote {f}");
+                    }
+                }
+                ListFormat::Json => println!("{}", serde_json::to_string_pretty(&r)?),
             }
         }
         Cmd::Study {

@@ -303,6 +303,72 @@ impl Prior {
         })
     }
 
+    /// Parse the command-line form `family(a, b, …)`: `normal(mean, sd)`,
+    /// `lognormal(mu, sigma)` (of ln x), `uniform(lower, upper)`, `halfcauchy(scale)`,
+    /// `truncnormal(mean, sd, lower, upper)`.
+    ///
+    /// # Errors
+    /// An unknown family, a wrong argument count or a non-number, in words with the accepted
+    /// forms; the constructors' own checks.
+    pub fn parse(text: &str) -> Result<Prior, String> {
+        const FORMS: &str = "normal(mean,sd), lognormal(mu,sigma), uniform(lower,upper), \
+                             halfcauchy(scale), truncnormal(mean,sd,lower,upper)";
+        let t = text.trim();
+        let (fam, rest) = t
+            .split_once('(')
+            .ok_or_else(|| format!("prior `{t}`: expected one of {FORMS}"))?;
+        let args = rest
+            .strip_suffix(')')
+            .ok_or_else(|| format!("prior `{t}`: missing `)`; expected one of {FORMS}"))?;
+        let vals: Vec<f64> = args
+            .split(',')
+            .map(|a| {
+                a.trim()
+                    .parse::<f64>()
+                    .map_err(|_| format!("prior `{t}`: `{}` is not a number", a.trim()))
+            })
+            .collect::<Result<_, _>>()?;
+        let fam = fam.trim().to_ascii_lowercase().replace(['-', '_'], "");
+        let need = |n: usize| -> Result<(), String> {
+            if vals.len() == n {
+                Ok(())
+            } else {
+                Err(format!(
+                    "prior `{t}`: {fam} takes {n} argument(s), got {}; forms: {FORMS}",
+                    vals.len()
+                ))
+            }
+        };
+        let r = match fam.as_str() {
+            "normal" | "gauss" | "gaussian" => {
+                need(2)?;
+                Prior::normal(vals[0], vals[1])
+            }
+            "lognormal" => {
+                need(2)?;
+                Prior::log_normal(vals[0], vals[1])
+            }
+            "uniform" => {
+                need(2)?;
+                Prior::uniform(vals[0], vals[1])
+            }
+            "halfcauchy" => {
+                need(1)?;
+                Prior::half_cauchy(vals[0])
+            }
+            "truncnormal" | "truncatednormal" => {
+                need(4)?;
+                Prior::truncated_normal(vals[0], vals[1], vals[2], vals[3])
+            }
+            _ => {
+                return Err(format!(
+                    "prior `{t}`: unknown family `{fam}`; forms: {FORMS}"
+                ))
+            }
+        };
+        r.map_err(|e| e.to_string())
+    }
+
     /// The family and its arguments.
     pub fn kind(&self) -> PriorKind {
         self.kind

@@ -82,7 +82,7 @@ pub fn e_ratio_deriv(x: f64) -> f64 {
 #[inline]
 pub fn e_ratio_t<T: Real>(x: T) -> T {
     let v = x.re();
-    x.chain(e_ratio(v), e_ratio_deriv(v))
+    x.chain_lazy(e_ratio(v), || e_ratio_deriv(v))
 }
 
 /// ln Poisson(m; μ) for any [`Real`] μ; ∂/∂μ = m/μ − 1.

@@ -45,8 +45,9 @@
 //! # Cost
 //!
 //! Within one [`Model::eval`] call, σrel and K are computed once per distinct (λ, θi) and
-//! shared by every direction; K is computed to relative tolerance [`K_RTOL`] (achieved error
-//! ~1e-13, see the golden test). The scatter function at one direction is a series of about 20
+//! shared by every direction; K is computed to relative tolerance [`K_RTOL`] = 1e-8 (achieved
+//! error ≤ 6e-12 against a 1e-13 evaluation over the thesis cube's 252 incidences at σs 50 nm,
+//! lc 1200 nm; the QUADPACK estimate is pessimistic). The scatter function at one direction is a series of about 20
 //! terms for a² ≈ 1 (≈ 17a for large a²): ~0.2–0.6 µs per direction, ~15–90 µs per K at 1e-8
 //! for leaf-like surfaces (release build, ad hoc timing on a shared 2-core machine).
 //!
@@ -89,9 +90,10 @@ use std::collections::HashMap;
 use std::f64::consts::PI;
 
 /// Relative tolerance of K used by the registry model.
-pub const K_RTOL: f64 = 1e-10;
-/// Relative truncation tolerance of the F{G} series for ASF values.
-pub const SERIES_RTOL: f64 = 1e-16;
+pub const K_RTOL: f64 = 1e-8;
+/// Relative truncation tolerance of the F{G} series for ASF values (the tail bound keeps the
+/// truncation error below it; 1e-13 is ~500 ulp, far below any measurement's resolution).
+pub const SERIES_RTOL: f64 = 1e-13;
 
 /// Direction-cosine distance ρ from the specular point of incidence θi to the view (θr, φ)
 /// (rad; φ = 0 backscatter): ρ² = (sinθr cosφ + sinθi)² + (sinθr sinφ)².
@@ -218,6 +220,14 @@ impl<T: Real> GhsIncidence<T> {
         let a = a2(self.sigma_rel_hat, self.theta_i.cos(), theta_r.cos());
         let rho = specular_distance(self.theta_i, theta_r, phi);
         a * s_hat_t(a, self.lc_hat, rho, SERIES_RTOL)
+    }
+
+    /// ASF at a view given by γs = cos θr and its direction-cosine distance ρ from the
+    /// specular point ([`specular_distance`]), for callers that already have the trigonometry.
+    #[inline]
+    pub fn asf_at(&self, gamma_s: f64, rho: f64) -> T {
+        let a = a2(self.sigma_rel_hat, self.theta_i.cos(), gamma_s);
+        self.k * (a * s_hat_t(a, self.lc_hat, rho, SERIES_RTOL))
     }
 
     /// ASF = K·S at view (θr, φ) (rad), sr⁻¹ per unit projected solid angle, without R and δ.

@@ -237,7 +237,7 @@ pub fn expn_t<T: Real>(n: u32, x: T) -> T {
         return (-x).exp() / x;
     }
     let xr = x.re();
-    x.chain(expn(n, xr), -expn(n - 1, xr))
+    x.chain_lazy(expn(n, xr), || -expn(n - 1, xr))
 }
 
 /// `E₁(x)` over [`Real`] (derivative `−e^{−x}/x`).

@@ -554,19 +554,20 @@ pub fn marcum_p1_t<T: Real>(a: T, b: T) -> T {
 pub fn bessel_i0e_t<T: Real>(x: T) -> T {
     let v = x.re();
     let f = bessel_i0e(v);
-    x.chain(f, bessel_i1e(v) - v.signum() * f)
+    x.chain_lazy(f, || bessel_i1e(v) - v.signum() * f)
 }
 
 /// e^{−|x|}I₁(x) for any [`Real`]; d/dx = e^{−|x|}(I₀ − I₁/x) − sign(x) e^{−|x|}I₁, ½ at 0.
 pub fn bessel_i1e_t<T: Real>(x: T) -> T {
     let v = x.re();
     let f = bessel_i1e(v);
-    let d = if v == 0.0 {
-        0.5
-    } else {
-        bessel_i0e(v) - f / v - v.signum() * f
-    };
-    x.chain(f, d)
+    x.chain_lazy(f, || {
+        if v == 0.0 {
+            0.5
+        } else {
+            bessel_i0e(v) - f / v - v.signum() * f
+        }
+    })
 }
 
 #[cfg(test)]

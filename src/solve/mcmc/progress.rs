@@ -45,7 +45,9 @@ impl Progress {
         }
     }
 
-    fn draw(&mut self, step: u64, acc: f64, extra: &str) {
+    /// Redraw the bar at `step` with acceptance `acc` and an `extra` note (for observers
+    /// written elsewhere, e.g. `cuticle sample`).
+    pub fn draw(&mut self, step: u64, acc: f64, extra: &str) {
         let frac = (step as f64 / self.total as f64).min(1.0);
         let filled = (frac * 30.0).round() as usize;
         let tau = match self.tau {

@@ -1,0 +1,224 @@
+//! Tests of the batch fit and the sampling job on small simulated leaves (seeded).
+
+use crate::batch::{fit_folder, observations_for, species_table};
+use crate::data::Dataset;
+use crate::fit::FitSpec;
+use crate::registry::Registry;
+use crate::sample::{sample, SampleSpec};
+use cuticle_models::model::{Geometry, Model};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// A mirror-mode CSV for one leaf of `leaf_mirror` (bands 550 and 660 nm, θ = 10…70°), with
+/// 1 % seeded noise.
+fn mirror_csv(leaf: &str, sigma_nm: f64, seed: u64, header: bool) -> String {
+    let reg = Registry::builtin().unwrap();
+    let m = reg.get("leaf_mirror").unwrap();
+    let mut p: Vec<f64> = m.params().iter().map(|s| s.default).collect();
+    let i = m
+        .params()
+        .iter()
+        .position(|s| s.name == "sigma_nm")
+        .unwrap();
+    p[i] = sigma_nm;
+    let outs: Vec<&str> = m.outputs().iter().map(|o| o.name).collect();
+    let (is, ip) = (
+        outs.iter().position(|o| *o == "brf_s").unwrap(),
+        outs.iter().position(|o| *o == "brf_p").unwrap(),
+    );
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let mut s = String::new();
+    if header {
+        s.push_str("leaf_id,theta_i_deg,theta_r_deg,phi_deg,wavelength_nm,channel,quantity,value,sigma,mode\n");
+    }
+    for lam in [550.0, 660.0] {
+        for k in 0..13 {
+            let th = 10.0 + 5.0 * k as f64;
+            let g = Geometry::from_deg(th, th, 180.0, lam);
+            let mut o = vec![0.0; outs.len()];
+            m.eval(&p, &[g], &mut o).unwrap();
+            for (ch, v) in [("s", o[is]), ("p", o[ip])] {
+                let z: f64 = StandardNormal.sample(&mut rng);
+                let sd = 0.01 * v;
+                s.push_str(&format!(
+                    "{leaf},{th},{th},180,{lam},{ch},brf,{:?},{sd:?},mirror\n",
+                    v + sd * z
+                ));
+            }
+        }
+    }
+    s
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cuticle-jobs-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn batch_fits_every_leaf_of_every_file_and_summarizes_species() {
+    let dir = tmpdir("batch");
+    let truths = [60.0, 75.0, 90.0];
+    // Two leaves in one file, one in another.
+    let a = mirror_csv("leaf-a", truths[0], 1, true) + &mirror_csv("leaf-b", truths[1], 2, false);
+    std::fs::write(dir.join("one.csv"), a).unwrap();
+    std::fs::write(
+        dir.join("two.csv"),
+        mirror_csv("leaf-c", truths[2], 3, true),
+    )
+    .unwrap();
+    std::fs::write(dir.join("notes.txt"), "not a dataset").unwrap();
+    let m = Registry::builtin().unwrap().get("leaf_mirror").unwrap();
+    let seen = std::sync::atomic::AtomicUsize::new(0);
+    let rep = fit_folder(&dir, m, &FitSpec::default(), &[], &|_, total| {
+        assert_eq!(total, 3);
+        seen.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    })
+    .unwrap();
+    assert_eq!(seen.into_inner(), 3);
+    let ids: Vec<&str> = rep.leaves.iter().map(|l| l.leaf_id.as_str()).collect();
+    assert_eq!(ids, ["leaf-a", "leaf-b", "leaf-c"]);
+    let mut fitted = Vec::new();
+    for (l, t) in rep.leaves.iter().zip(truths) {
+        let f = l.fit.as_ref().unwrap();
+        assert!(f.success, "{}", f.termination);
+        let s = f.params.iter().find(|p| p.name == "sigma_nm").unwrap();
+        let se = s.stderr.unwrap();
+        assert!((s.value - t).abs() < 5.0 * se, "{} vs {t} ± {se}", s.value);
+        fitted.push(s.value);
+    }
+    let st = rep.species.iter().find(|r| r.param == "sigma_nm").unwrap();
+    assert_eq!((st.species.as_str(), st.n), ("unknown", 3));
+    let mean = fitted.iter().sum::<f64>() / 3.0;
+    assert!((st.mean - mean).abs() < 1e-12);
+    assert_eq!(st.max, fitted.iter().copied().fold(f64::MIN, f64::max));
+    assert_eq!(st.min, fitted.iter().copied().fold(f64::MAX, f64::min));
+    // Per-band parameters are not summarized; the CSV has a row per leaf.
+    assert!(rep.species.iter().all(|r| !r.param.contains('[')));
+    assert_eq!(rep.leaves_csv().lines().count(), 4);
+    assert_eq!(species_table(&rep.leaves).len(), rep.species.len());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn batch_of_a_folder_without_datasets_is_an_error_naming_it() {
+    let dir = tmpdir("empty");
+    let m = Registry::builtin().unwrap().get("leaf_mirror").unwrap();
+    let e = fit_folder(&dir, m, &FitSpec::default(), &[], &|_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("holds no dataset"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn one_leaf(seed: u64) -> (Arc<dyn Model>, Vec<crate::problem::Observation>) {
+    let m = Registry::builtin().unwrap().get("leaf_mirror").unwrap();
+    let ds = Dataset::from_csv_str(&mirror_csv("leaf", 72.0, seed, true), "sim").unwrap();
+    let obs = observations_for(&ds, m.as_ref(), &[]).unwrap();
+    (m, obs)
+}
+
+#[test]
+fn sample_posterior_agrees_with_lm_and_covers_the_truth() {
+    let (m, obs) = one_leaf(7);
+    let spec = SampleSpec {
+        max_steps: 3000,
+        seed: 11,
+        ..SampleSpec::default()
+    };
+    let r = sample(m, obs, &spec).unwrap();
+    let s = r.params.iter().find(|p| p.name == "sigma_nm").unwrap();
+    let se = s.mode_stderr.unwrap();
+    // Nearly Gaussian posterior: its sd matches the LM error bar, its median the mode.
+    assert!((s.sd / se - 1.0).abs() < 0.2, "sd {} vs LM {se}", s.sd);
+    assert!((s.median - s.mode).abs() < 0.3 * se);
+    assert!(s.q025 < s.q16 && s.q16 < s.median && s.median < s.q84 && s.q84 < s.q975);
+    assert!(
+        (s.median - 72.0).abs() < 4.0 * s.sd,
+        "{} ± {}",
+        s.median,
+        s.sd
+    );
+    assert!(r.tau_max.is_finite() && r.acceptance > 0.2 && r.acceptance < 0.9);
+    assert!(r.log_posterior_max <= r.log_posterior_mode + 1e-6);
+    assert!(r.burn >= r.steps / 10);
+}
+
+#[test]
+fn sample_resumed_from_a_crash_equals_one_straight_run() {
+    let dir = tmpdir("resume");
+    let (m, obs) = one_leaf(8);
+    let spec = |dir: PathBuf, steps: u64, resume: bool| SampleSpec {
+        max_steps: steps,
+        tau_factor: 0.0,
+        seed: 5,
+        chain_dir: Some(dir),
+        resume,
+        ..SampleSpec::default()
+    };
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    sample(m.clone(), obs.clone(), &spec(a.clone(), 600, false)).unwrap();
+    // A crash after the last checkpoint: a torn line at the end of chain.csv.
+    let mut f = std::fs::OpenOptions::new()
+        .append(true)
+        .open(a.join("chain.csv"))
+        .unwrap();
+    std::io::Write::write_all(&mut f, b"601,0,72.1,0.0").unwrap();
+    drop(f);
+    let ra = sample(m.clone(), obs.clone(), &spec(a.clone(), 1000, true)).unwrap();
+    let rb = sample(m.clone(), obs.clone(), &spec(b.clone(), 1000, false)).unwrap();
+    let ca = std::fs::read(a.join("chain.csv")).unwrap();
+    let cb = std::fs::read(b.join("chain.csv")).unwrap();
+    assert!(ca == cb, "resumed chain differs from the straight run");
+    assert_eq!(ra.steps, 1000);
+    assert_eq!(ra.params[0].median, rb.params[0].median);
+    // Starting over into a used folder is refused.
+    let e = sample(m, obs, &spec(b, 1000, false)).unwrap_err();
+    assert!(e.to_string().contains("--resume"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn sample_bad_settings_are_errors_naming_the_field() {
+    let (m, obs) = one_leaf(9);
+    let e = sample(
+        m.clone(),
+        obs.clone(),
+        &SampleSpec {
+            walkers: Some(2),
+            ..SampleSpec::default()
+        },
+    )
+    .unwrap_err();
+    assert!(e.to_string().starts_with("walkers = 2"), "{e}");
+    let e = sample(
+        m,
+        obs,
+        &SampleSpec {
+            resume: true,
+            ..SampleSpec::default()
+        },
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("--chains"), "{e}");
+}
+
+#[test]
+fn prior_parse_accepts_the_documented_forms_and_names_bad_ones() {
+    use crate::problem::Prior;
+    assert!(Prior::parse("normal(70, 10)").is_ok());
+    assert!(Prior::parse("lognormal(4.2,0.3)").is_ok());
+    assert!(Prior::parse("uniform(0,1)").is_ok());
+    assert!(Prior::parse("halfcauchy(2)").is_ok());
+    assert!(Prior::parse("truncnormal(1,1,0,5)").is_ok());
+    assert!(Prior::parse("normal(1)").unwrap_err().contains("takes 2"));
+    assert!(Prior::parse("beta(1,2)")
+        .unwrap_err()
+        .contains("unknown family"));
+    assert!(Prior::parse("normal(1,x)")
+        .unwrap_err()
+        .contains("not a number"));
+    assert!(Prior::parse("normal(1,-2)").is_err());
+}

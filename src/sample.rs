@@ -1,0 +1,707 @@
+//! Posterior sampling of a registered model against observations (the `cuticle sample` job):
+//! the same parameter set-up as [`crate::fit`], priors, the posterior mode by LM as the start,
+//! the affine-invariant ensemble sampler ([`crate::solve::mcmc`]), and a report of medians,
+//! 68 % / 95 % credible intervals and convergence diagnostics.
+//!
+//! # Chains on disk
+//! With a chain folder the run writes, as it goes:
+//! - `chain.csv` — append-only, one row per stored step and walker
+//!   (`step,walker,<parameters…>,log_posterior`), flushed every [`FLUSH_EVERY`] steps;
+//! - `state.json` — the sampler state (walkers, counters, RNG seed) after the last flushed
+//!   step, replaced atomically (temp file + rename) so it is never half-written;
+//! - `summary.json` — the report, at the end.
+//!
+//! A run that dies loses at most the unflushed steps: `resume` reads `state.json`, keeps the
+//! `chain.csv` rows up to its step (rewriting the file atomically if a partial tail follows),
+//! and continues bit for bit as if never stopped (the sampler's resume check recomputes the
+//! saved log densities).
+//!
+//! # Stopping
+//! The run goes to `max_steps`, or stops earlier once, at a check every [`CHECK_EVERY`] steps,
+//! the chain is longer than `tau_factor`·τ and τ changed by less than 1 % since the previous
+//! check (emcee's recipe). Burn-in is 2τ (at least 10 % of the run) unless given.
+
+use crate::fit::{roles, FitError, FitSpec};
+use crate::problem::{FitProblem, Objective, ObjectiveError, Observation, Prior};
+use crate::solve::lm::{BoundState, LmSettings};
+use crate::solve::mcmc::diagnostics::{autocorr_time, quantile, summarize, RHAT_LIMIT};
+use crate::solve::mcmc::{Draws, EnsembleConfig, EnsembleSampler, EnsembleState, McmcError};
+use cuticle_models::model::Model;
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
+use std::io::{BufRead, Write};
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Steps between flushes of `chain.csv` (and rewrites of `state.json`).
+pub const FLUSH_EVERY: u64 = 100;
+/// Steps between convergence checks.
+pub const CHECK_EVERY: u64 = 250;
+
+/// What to sample and how.
+#[derive(Clone, Debug)]
+pub struct SampleSpec {
+    /// Free/fixed/bounds as for a fit.
+    pub fit: FitSpec,
+    /// Priors by parameter name (others: uniform over their bounds).
+    pub priors: Vec<(String, Prior)>,
+    /// Walkers (default: max(32, 4·dim), even).
+    pub walkers: Option<usize>,
+    /// Most steps.
+    pub max_steps: u64,
+    /// Stop once the chain is longer than this many τ (and τ is stable); 0 = never early.
+    pub tau_factor: f64,
+    /// Burn-in steps discarded (default 2τ, at least 10 % of the run).
+    pub burn: Option<u64>,
+    /// Seed of the sampler and of the walkers' start.
+    pub seed: u64,
+    /// Folder for `chain.csv`, `state.json`, `summary.json`.
+    pub chain_dir: Option<PathBuf>,
+    /// Continue the run saved in `chain_dir`.
+    pub resume: bool,
+    /// Draw a progress bar on standard error.
+    pub progress: bool,
+}
+
+impl Default for SampleSpec {
+    fn default() -> Self {
+        Self {
+            fit: FitSpec::default(),
+            priors: Vec::new(),
+            walkers: None,
+            max_steps: 20_000,
+            tau_factor: 50.0,
+            burn: None,
+            seed: 1,
+            chain_dir: None,
+            resume: false,
+            progress: false,
+        }
+    }
+}
+
+/// Why a sampling run could not start.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SampleError {
+    /// Parameter set-up.
+    #[error(transparent)]
+    Fit(#[from] FitError),
+    /// Objective set-up (priors, start).
+    #[error(transparent)]
+    Objective(#[from] ObjectiveError),
+    /// Sampler refusal.
+    #[error("sampler: {0}")]
+    Mcmc(#[from] McmcError),
+    /// A setting out of range.
+    #[error("{field} = {value}: {reason}")]
+    Setting {
+        /// Option name.
+        field: &'static str,
+        /// Its value.
+        value: String,
+        /// What is allowed, and the fix.
+        reason: String,
+    },
+    /// Chain files.
+    #[error("chain file `{path}`: {reason}")]
+    Chain {
+        /// File.
+        path: String,
+        /// What went wrong.
+        reason: String,
+    },
+}
+
+/// One parameter of the posterior.
+#[derive(Clone, Debug, Serialize)]
+pub struct PosteriorParam {
+    /// Name.
+    pub name: String,
+    /// Median.
+    pub median: f64,
+    /// Mean.
+    pub mean: f64,
+    /// Standard deviation.
+    pub sd: f64,
+    /// 2.5 % quantile.
+    pub q025: f64,
+    /// 16 % quantile.
+    pub q16: f64,
+    /// 84 % quantile.
+    pub q84: f64,
+    /// 97.5 % quantile.
+    pub q975: f64,
+    /// Integrated autocorrelation time (steps).
+    pub tau: f64,
+    /// Bulk effective sample size.
+    pub ess_bulk: f64,
+    /// Tail effective sample size.
+    pub ess_tail: f64,
+    /// Split R̂.
+    pub rhat: f64,
+    /// Posterior mode from LM (the start).
+    pub mode: f64,
+    /// LM standard error at the mode, if any.
+    pub mode_stderr: Option<f64>,
+}
+
+/// The report of a sampling run.
+#[derive(Clone, Debug, Serialize)]
+pub struct SampleReport {
+    /// Model id.
+    pub model: String,
+    /// Parameters.
+    pub params: Vec<PosteriorParam>,
+    /// Walkers.
+    pub walkers: usize,
+    /// Steps made in total (including earlier runs when resumed).
+    pub steps: u64,
+    /// Burn-in discarded.
+    pub burn: u64,
+    /// Mean acceptance fraction.
+    pub acceptance: f64,
+    /// Largest τ over parameters.
+    pub tau_max: f64,
+    /// Whether the run stopped on its convergence rule (steps > tau_factor·τ, τ stable) with
+    /// every split-R̂ over walkers below [`RHAT_LIMIT`] (1.05: ensemble walkers are short,
+    /// correlated chains whose R̂ scatters by a few hundredths around 1).
+    pub converged: bool,
+    /// Why the run stopped, in words.
+    pub stop_reason: String,
+    /// Warnings (short chain, R̂, walkers in separate modes, parameters at bounds).
+    pub warnings: Vec<String>,
+    /// Log-posterior evaluations.
+    pub evaluations: u64,
+    /// Largest log posterior met in the chain (compare with the mode's).
+    pub log_posterior_max: f64,
+    /// Log posterior at the LM mode.
+    pub log_posterior_mode: f64,
+    /// Wall time (s).
+    pub seconds: f64,
+    /// Files written.
+    pub files: Vec<String>,
+}
+
+impl SampleReport {
+    /// The table: name, median, 68 % and 95 % intervals, τ, ESS, R̂.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "posterior of `{}`: {} walkers × {} steps (burn-in {}), acceptance {:.3}, τ_max {:.1}, {:.2} s\n",
+            self.model, self.walkers, self.steps, self.burn, self.acceptance, self.tau_max, self.seconds
+        );
+        s.push_str(&format!(
+            "{:<16} {:>14} {:>30} {:>30} {:>8} {:>9} {:>9} {:>7}\n",
+            "parameter",
+            "median",
+            "68 % interval",
+            "95 % interval",
+            "tau",
+            "ESS bulk",
+            "ESS tail",
+            "R-hat"
+        ));
+        for p in &self.params {
+            s.push_str(&format!(
+                "{:<16} {:>14.6e} {:>30} {:>30} {:>8.1} {:>9.0} {:>9.0} {:>7.4}\n",
+                p.name,
+                p.median,
+                format!("[{:.6e}, {:.6e}]", p.q16, p.q84),
+                format!("[{:.6e}, {:.6e}]", p.q025, p.q975),
+                p.tau,
+                p.ess_bulk,
+                p.ess_tail,
+                p.rhat
+            ));
+        }
+        s.push_str(&format!(
+            "{}: {}\n",
+            if self.converged {
+                "converged"
+            } else {
+                "NOT converged"
+            },
+            self.stop_reason
+        ));
+        for w in &self.warnings {
+            s.push_str(&format!("warning: {w}\n"));
+        }
+        s
+    }
+}
+
+/// The chain folder's writer: append-only CSV plus the atomically replaced state.
+struct ChainFiles {
+    dir: PathBuf,
+    csv: std::io::BufWriter<std::fs::File>,
+}
+
+impl ChainFiles {
+    fn csv_path(dir: &Path) -> PathBuf {
+        dir.join("chain.csv")
+    }
+    fn state_path(dir: &Path) -> PathBuf {
+        dir.join("state.json")
+    }
+
+    fn chain_err(path: &Path, e: impl std::fmt::Display) -> SampleError {
+        SampleError::Chain {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        }
+    }
+
+    /// A fresh folder (refuses to overwrite an earlier run unless it is resumed).
+    fn create(dir: &Path, names: &[String]) -> Result<Self, SampleError> {
+        std::fs::create_dir_all(dir).map_err(|e| Self::chain_err(dir, e))?;
+        let p = Self::csv_path(dir);
+        if p.exists() {
+            return Err(SampleError::Chain {
+                path: p.display().to_string(),
+                reason: "an earlier run is there; pass --resume to continue it or choose another \
+                         --chains folder"
+                    .into(),
+            });
+        }
+        let f = std::fs::File::create(&p).map_err(|e| Self::chain_err(&p, e))?;
+        let mut csv = std::io::BufWriter::new(f);
+        writeln!(csv, "step,walker,{},log_posterior", names.join(","))
+            .map_err(|e| Self::chain_err(&p, e))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            csv,
+        })
+    }
+
+    /// Reopen for appending after `resume_prefix` has cut the file at the saved state.
+    fn append(dir: &Path) -> Result<Self, SampleError> {
+        let p = Self::csv_path(dir);
+        let f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&p)
+            .map_err(|e| Self::chain_err(&p, e))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            csv: std::io::BufWriter::new(f),
+        })
+    }
+
+    fn write_step(
+        &mut self,
+        step: u64,
+        pos: &[f64],
+        lp: &[f64],
+        dim: usize,
+    ) -> Result<(), SampleError> {
+        for (w, (x, l)) in pos.chunks_exact(dim).zip(lp).enumerate() {
+            let mut line = format!("{step},{w}");
+            for v in x {
+                line.push(',');
+                line.push_str(&format!("{v:?}"));
+            }
+            line.push_str(&format!(",{l:?}\n"));
+            self.csv
+                .write_all(line.as_bytes())
+                .map_err(|e| Self::chain_err(&Self::csv_path(&self.dir), e))?;
+        }
+        Ok(())
+    }
+
+    /// Flush the CSV, then replace `state.json` (so the state never runs ahead of the chain).
+    fn checkpoint(&mut self, state: &EnsembleState) -> Result<(), SampleError> {
+        let p = Self::csv_path(&self.dir);
+        self.csv.flush().map_err(|e| Self::chain_err(&p, e))?;
+        self.csv
+            .get_ref()
+            .sync_data()
+            .map_err(|e| Self::chain_err(&p, e))?;
+        let json =
+            serde_json::to_string(state).map_err(|e| McmcError::Serialization(e.to_string()))?;
+        write_atomic(&Self::state_path(&self.dir), json.as_bytes())
+    }
+}
+
+/// Write `bytes` to `path` through a temp file in the same folder and a rename.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SampleError> {
+    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
+    let res = (|| -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if res.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    res.map_err(|e| ChainFiles::chain_err(path, e))
+}
+
+/// Read a saved run: the state and the chain rows up to its step (positions and log
+/// posteriors, step-major). Cuts a longer `chain.csv` back to the state (atomically).
+fn resume_prefix(
+    dir: &Path,
+    names: &[String],
+) -> Result<(EnsembleState, Vec<f64>, Vec<f64>), SampleError> {
+    let sp = ChainFiles::state_path(dir);
+    let text = std::fs::read_to_string(&sp).map_err(|e| ChainFiles::chain_err(&sp, e))?;
+    let state: EnsembleState =
+        serde_json::from_str(&text).map_err(|e| ChainFiles::chain_err(&sp, e))?;
+    let (nw, dim) = (state.n_walkers(), state.dim());
+    if dim != names.len() {
+        return Err(SampleError::Chain {
+            path: sp.display().to_string(),
+            reason: format!(
+                "the saved run has {dim} parameters, this set-up {} ({}); use the same --free/--fix",
+                names.len(),
+                names.join(", ")
+            ),
+        });
+    }
+    let cp = ChainFiles::csv_path(dir);
+    let f = std::fs::File::open(&cp).map_err(|e| ChainFiles::chain_err(&cp, e))?;
+    let mut lines = std::io::BufReader::new(f).lines();
+    let header = lines
+        .next()
+        .transpose()
+        .map_err(|e| ChainFiles::chain_err(&cp, e))?
+        .unwrap_or_default();
+    let want = format!("step,walker,{},log_posterior", names.join(","));
+    if header != want {
+        return Err(SampleError::Chain {
+            path: cp.display().to_string(),
+            reason: format!("header `{header}` does not match this set-up (`{want}`)"),
+        });
+    }
+    let keep_rows = state.step() as usize * nw;
+    let (mut pos, mut lp) = (
+        Vec::with_capacity(keep_rows * dim),
+        Vec::with_capacity(keep_rows),
+    );
+    let mut kept = vec![header];
+    for (i, line) in lines.enumerate() {
+        let line = line.map_err(|e| ChainFiles::chain_err(&cp, e))?;
+        if i >= keep_rows {
+            break;
+        }
+        let bad = |what: &str| SampleError::Chain {
+            path: cp.display().to_string(),
+            reason: format!("line {}: {what}", i + 2),
+        };
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != dim + 3 {
+            return Err(bad(&format!("{} fields, expected {}", f.len(), dim + 3)));
+        }
+        let step: u64 = f[0].parse().map_err(|_| bad("step is not an integer"))?;
+        let walker: usize = f[1].parse().map_err(|_| bad("walker is not an integer"))?;
+        if step as usize != i / nw + 1 || walker != i % nw {
+            return Err(bad(&format!(
+                "expected step {} walker {}, found step {step} walker {walker}",
+                i / nw + 1,
+                i % nw
+            )));
+        }
+        for v in &f[2..2 + dim] {
+            pos.push(
+                v.parse()
+                    .map_err(|_| bad("a parameter value is not a number"))?,
+            );
+        }
+        lp.push(
+            f[2 + dim]
+                .parse()
+                .map_err(|_| bad("log_posterior is not a number"))?,
+        );
+        kept.push(line);
+    }
+    if lp.len() != keep_rows {
+        return Err(SampleError::Chain {
+            path: cp.display().to_string(),
+            reason: format!(
+                "holds {} rows but the saved state is at step {} ({} rows); the files do not belong together",
+                lp.len(),
+                state.step(),
+                keep_rows
+            ),
+        });
+    }
+    let mut text = kept.join("\n");
+    text.push('\n');
+    write_atomic(&cp, text.as_bytes())?;
+    Ok((state, pos, lp))
+}
+
+/// Sample the posterior of `model` given `obs`.
+///
+/// # Errors
+/// Set-up errors (names, priors, settings, chain files); a chain that does not converge is a
+/// reported outcome (`converged = false` with the reason), not an error.
+pub fn sample(
+    model: Arc<dyn Model>,
+    obs: Vec<Observation>,
+    spec: &SampleSpec,
+) -> Result<SampleReport, SampleError> {
+    let t0 = std::time::Instant::now();
+    let r = roles(model.as_ref(), &spec.fit)?;
+    let mut prob = FitProblem::new(model.clone(), obs, r).map_err(FitError::from)?;
+    for (n, lo, hi) in &spec.fit.bounds {
+        prob.set_bounds(n, *lo, *hi).map_err(FitError::from)?;
+    }
+    let mut obj = Objective::new(prob);
+    for (name, prior) in &spec.priors {
+        obj = obj.with_prior(name, *prior)?;
+    }
+    let dim = obj.dim();
+    let names: Vec<String> = obj.names().to_vec();
+    let nw = spec.walkers.unwrap_or((4 * dim).max(32));
+    let nw = nw + nw % 2;
+    if nw < 2 * dim {
+        return Err(SampleError::Setting {
+            field: "walkers",
+            value: nw.to_string(),
+            reason: format!(
+                "need at least 2·dim = {} walkers for {dim} parameters",
+                2 * dim
+            ),
+        });
+    }
+    if spec.max_steps < 2 * CHECK_EVERY {
+        return Err(SampleError::Setting {
+            field: "steps",
+            value: spec.max_steps.to_string(),
+            reason: format!("give at least {} steps", 2 * CHECK_EVERY),
+        });
+    }
+    // The mode by LM: the start of the walkers and the reference in the report.
+    let mode = obj.fit(None, &LmSettings::default())?;
+    let x0 = mode.report.x.clone();
+    let stderr: Vec<Option<f64>> = mode.report.params.iter().map(|p| p.stderr).collect();
+    let (lo, hi) = (obj.lower().to_vec(), obj.upper().to_vec());
+
+    let config = EnsembleConfig::default().with_store_chain(false);
+    let (mut sampler, mut pos_all, mut lp_all, mut files) = match (&spec.chain_dir, spec.resume) {
+        (Some(dir), true) => {
+            let (state, pos, lp) = resume_prefix(dir, &names)?;
+            if state.n_walkers() != nw && spec.walkers.is_some() {
+                return Err(SampleError::Setting {
+                    field: "walkers",
+                    value: nw.to_string(),
+                    reason: format!("the saved run has {} walkers", state.n_walkers()),
+                });
+            }
+            let s = EnsembleSampler::resume(obj, config, state)?;
+            (s, pos, lp, Some(ChainFiles::append(dir)?))
+        }
+        (dir, resume) => {
+            if resume {
+                return Err(SampleError::Setting {
+                    field: "resume",
+                    value: "true".into(),
+                    reason: "resuming needs the --chains folder of the earlier run".into(),
+                });
+            }
+            let mut rng = rand::rngs::StdRng::seed_from_u64(spec.seed ^ 0x5a4d_504c_4520_0001);
+            let initial: Vec<Vec<f64>> = (0..nw)
+                .map(|_| {
+                    (0..dim)
+                        .map(|j| {
+                            let width = (hi[j] - lo[j]).abs();
+                            let scale = match stderr[j] {
+                                Some(se) if se.is_finite() && se > 0.0 => 0.1 * se,
+                                _ => 1e-4 * (x0[j].abs().max(1e-3 * width.min(1e300))),
+                            }
+                            .min(0.01 * width);
+                            let z: f64 = StandardNormal.sample(&mut rng);
+                            let v = x0[j] + scale * z;
+                            // Reflect into the box, a hair inside.
+                            let (a, b) = (lo[j], hi[j]);
+                            let margin = 1e-9 * width.min(1e300);
+                            if v < a {
+                                (2.0 * a - v).min(b - margin).max(a + margin)
+                            } else if v > b {
+                                (2.0 * b - v).max(a + margin).min(b - margin)
+                            } else {
+                                v
+                            }
+                        })
+                        .collect()
+                })
+                .collect();
+            let files = match dir {
+                Some(d) => Some(ChainFiles::create(d, &names)?),
+                None => None,
+            };
+            let s = EnsembleSampler::new(obj, config, &initial, spec.seed)?;
+            (s, Vec::new(), Vec::new(), files)
+        }
+    };
+
+    let mut bar = spec
+        .progress
+        .then(|| crate::solve::mcmc::Progress::stderr(spec.max_steps));
+    let mut last_tau: Option<f64> = None;
+    let mut stop_reason = format!("reached the step limit ({})", spec.max_steps);
+    let mut stopped_on_rule = false;
+    let mut io_error: Option<SampleError> = None;
+    let mut pending = 0u64;
+    sampler.run_with(spec.max_steps, |info, s| {
+        let st = s.state();
+        pos_all.extend_from_slice(st.positions());
+        lp_all.extend_from_slice(st.log_probs());
+        if let Some(f) = files.as_mut() {
+            if let Err(e) = f.write_step(info.step, st.positions(), st.log_probs(), dim) {
+                io_error = Some(e);
+                return ControlFlow::Break(());
+            }
+            pending += 1;
+            if info.step % FLUSH_EVERY == 0 {
+                if let Err(e) = f.checkpoint(st) {
+                    io_error = Some(e);
+                    return ControlFlow::Break(());
+                }
+                pending = 0;
+            }
+        }
+        if let Some(b) = bar.as_mut() {
+            if info.step % 50 == 0 || info.step == spec.max_steps {
+                let acc = s.acceptance_fraction();
+                let a = acc.iter().sum::<f64>() / acc.len().max(1) as f64;
+                b.draw(info.step, a, "");
+            }
+        }
+        if spec.tau_factor > 0.0 && info.step % CHECK_EVERY == 0 {
+            let n = info.step as usize;
+            if let Ok(d) =
+                Draws::from_parts(n - n / 2, nw, dim, pos_all[(n / 2) * nw * dim..].to_vec())
+            {
+                let tau = autocorr_time(&d, 5.0, 50.0).max();
+                if tau.is_finite() {
+                    if let Some(prev) = last_tau {
+                        if n as f64 > spec.tau_factor * tau && (prev - tau).abs() < 0.01 * tau {
+                            stop_reason = format!(
+                                "chain of {n} steps > {} τ (τ = {tau:.1}), τ stable to 1 %",
+                                spec.tau_factor
+                            );
+                            stopped_on_rule = true;
+                            return ControlFlow::Break(());
+                        }
+                    }
+                    last_tau = Some(tau);
+                }
+            }
+        }
+        ControlFlow::Continue(())
+    })?;
+    if let Some(e) = io_error {
+        return Err(e);
+    }
+    if let Some(f) = files.as_mut() {
+        if pending > 0 {
+            f.checkpoint(sampler.state())?;
+        }
+    }
+    if spec.progress {
+        eprintln!();
+    }
+    let steps = sampler.state().step();
+    let n = steps as usize;
+    let all = Draws::from_parts(n, nw, dim, pos_all)?;
+    let tau_all = autocorr_time(&all, 5.0, 50.0).max();
+    let burn = spec.burn.unwrap_or_else(|| {
+        let b = if tau_all.is_finite() {
+            (2.0 * tau_all).ceil() as u64
+        } else {
+            steps / 2
+        };
+        b.max(steps / 10)
+    });
+    if burn >= steps {
+        return Err(SampleError::Setting {
+            field: "burn",
+            value: burn.to_string(),
+            reason: format!("must be below the {steps} steps made"),
+        });
+    }
+    let b = burn as usize;
+    let kept = Draws::from_parts(n - b, nw, dim, all.as_slice()[b * nw * dim..].to_vec())?;
+    let acceptance = sampler.acceptance_fraction();
+    let summary = summarize(&kept, &acceptance);
+    let mut warnings: Vec<String> = summary.warnings.iter().map(|w| w.to_string()).collect();
+    let mut params = Vec::with_capacity(dim);
+    for (k, ps) in summary.params.iter().enumerate() {
+        let mut v = kept.column(k);
+        v.sort_by(f64::total_cmp);
+        let p = &mode.report.params[k];
+        if matches!(p.bound, BoundState::AtLower | BoundState::AtUpper) {
+            warnings.push(format!(
+                "`{}`: the mode sits at a bound ({:?}); the posterior is cut there",
+                names[k], p.bound
+            ));
+        }
+        params.push(PosteriorParam {
+            name: names[k].clone(),
+            median: ps.q50,
+            mean: ps.mean,
+            sd: ps.sd,
+            q025: quantile(&v, 0.025),
+            q16: ps.q16,
+            q84: ps.q84,
+            q975: quantile(&v, 0.975),
+            tau: ps.tau,
+            ess_bulk: ps.ess_bulk,
+            ess_tail: ps.ess_tail,
+            rhat: ps.rhat,
+            mode: p.value,
+            mode_stderr: p.stderr,
+        });
+    }
+    let rhat_max = params.iter().map(|p| p.rhat).fold(f64::NAN, f64::max);
+    let rhat_ok = params
+        .iter()
+        .all(|p| p.rhat.is_finite() && p.rhat < RHAT_LIMIT);
+    if stopped_on_rule && !rhat_ok {
+        stop_reason.push_str(&format!(
+            "; but R̂ max = {rhat_max:.4} ≥ {RHAT_LIMIT}: run longer (--steps, --tau-factor) or check \
+             the walkers for separate modes"
+        ));
+    }
+    if !stopped_on_rule {
+        stop_reason.push_str(&format!(
+            "; the chain is {:.0} τ long (τ_max = {tau_all:.1}), the rule asks {} τ",
+            steps as f64 / tau_all,
+            spec.tau_factor
+        ));
+    }
+    let evaluations = steps * nw as u64;
+    let lp_max = lp_all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let mut report = SampleReport {
+        model: model.id().to_string(),
+        params,
+        walkers: nw,
+        steps,
+        burn,
+        acceptance: acceptance.iter().sum::<f64>() / acceptance.len().max(1) as f64,
+        tau_max: tau_all,
+        converged: stopped_on_rule && rhat_ok,
+        stop_reason,
+        warnings,
+        evaluations,
+        log_posterior_max: lp_max,
+        log_posterior_mode: mode.log_posterior,
+        seconds: t0.elapsed().as_secs_f64(),
+        files: Vec::new(),
+    };
+    if let Some(dir) = &spec.chain_dir {
+        let sp = dir.join("summary.json");
+        report.files = vec![
+            ChainFiles::csv_path(dir).display().to_string(),
+            ChainFiles::state_path(dir).display().to_string(),
+            sp.display().to_string(),
+        ];
+        let json =
+            serde_json::to_string_pretty(&report).map_err(|e| ChainFiles::chain_err(&sp, e))?;
+        write_atomic(&sp, json.as_bytes())?;
+    }
+    Ok(report)
+}
