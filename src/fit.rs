@@ -196,6 +196,9 @@ pub struct FitSummary {
     pub warnings: Vec<String>,
     /// The full solver report.
     pub lm: LmReport,
+    /// The model at the optimum for each observation, in order (for plots; not serialized).
+    #[serde(skip)]
+    pub predicted: Vec<f64>,
 }
 
 impl FitSummary {
@@ -354,7 +357,12 @@ pub fn fit_lm(
             ));
         }
     }
+    let mut predicted = vec![f64::NAN; n_obs];
+    if prob.predict(&rep.x, &mut predicted).is_err() {
+        predicted.fill(f64::NAN);
+    }
     Ok(FitSummary {
+        predicted,
         model: model.id().to_string(),
         solver: "lm",
         chi2: rep.chi2,

@@ -34,6 +34,8 @@ pub mod problem;
 pub mod python;
 pub mod reduce;
 pub mod registry;
+#[cfg(feature = "plot")]
+pub mod report;
 pub mod sample;
 pub mod solve;
 pub mod table;

@@ -18,8 +18,9 @@
 //!
 //! # Stopping
 //! The run goes to `max_steps`, or stops earlier once, at a check every [`CHECK_EVERY`] steps,
-//! the chain is longer than `tau_factor`·τ and τ changed by less than 1 % since the previous
-//! check (emcee's recipe). Burn-in is 2τ (at least 10 % of the run) unless given.
+//! the steps kept after the default burn-in (2τ, at least 10 % of the run) are more than
+//! `tau_factor`·τ and τ changed by less than 1 % since the previous check (emcee's recipe, τ
+//! measured on the chain after its first 10 %). Burn-in is 2τ (at least 10 %) unless given.
 
 use crate::fit::{roles, FitError, FitSpec};
 use crate::problem::{FitProblem, Objective, ObjectiveError, Observation, Prior};
@@ -183,6 +184,12 @@ pub struct SampleReport {
     pub seconds: f64,
     /// Files written.
     pub files: Vec<String>,
+    /// Parameter names, in the order of `draws`.
+    #[serde(skip)]
+    pub names: Vec<String>,
+    /// The whole chain (rows = steps including burn-in, columns = walkers), for figures.
+    #[serde(skip)]
+    pub draws: Option<Draws>,
 }
 
 impl SampleReport {
@@ -571,16 +578,17 @@ pub fn sample(
             }
         }
         if spec.tau_factor > 0.0 && info.step % CHECK_EVERY == 0 {
+            // τ of the chain after the default burn-in, and the rule on what the report keeps.
             let n = info.step as usize;
-            if let Ok(d) =
-                Draws::from_parts(n - n / 2, nw, dim, pos_all[(n / 2) * nw * dim..].to_vec())
-            {
+            let cut = n / 10;
+            if let Ok(d) = Draws::from_parts(n - cut, nw, dim, pos_all[cut * nw * dim..].to_vec()) {
                 let tau = autocorr_time(&d, 5.0, 50.0).max();
+                let kept = n as f64 - (2.0 * tau).max(cut as f64);
                 if tau.is_finite() {
                     if let Some(prev) = last_tau {
-                        if n as f64 > spec.tau_factor * tau && (prev - tau).abs() < 0.01 * tau {
+                        if kept > spec.tau_factor * tau && (prev - tau).abs() < 0.01 * tau {
                             stop_reason = format!(
-                                "chain of {n} steps > {} τ (τ = {tau:.1}), τ stable to 1 %",
+                                "the {kept:.0} steps kept after burn-in are > {} τ (τ = {tau:.1}), τ stable to 1 %",
                                 spec.tau_factor
                             );
                             stopped_on_rule = true;
@@ -691,6 +699,8 @@ pub fn sample(
         log_posterior_mode: mode.log_posterior,
         seconds: t0.elapsed().as_secs_f64(),
         files: Vec::new(),
+        names: names.clone(),
+        draws: Some(all),
     };
     if let Some(dir) = &spec.chain_dir {
         let sp = dir.join("summary.json");

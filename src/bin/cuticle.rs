@@ -112,6 +112,9 @@ enum Cmd {
         /// beside it (`<name>.species.csv`).
         #[arg(long, value_name = "FILE.csv")]
         out: Option<PathBuf>,
+        /// One dataset: draw data ± σ, the fitted model and the residuals to STEM.png/.svg.
+        #[arg(long, value_name = "STEM")]
+        plot: Option<PathBuf>,
     },
     /// Sample the posterior (affine-invariant ensemble MCMC started at the LM mode): medians,
     /// 68 % / 95 % credible intervals, τ, ESS, R̂; chains saved append-only with --chains.
@@ -151,6 +154,9 @@ enum Cmd {
         /// Report format.
         #[arg(long, value_enum, default_value = "text")]
         format: ListFormat,
+        /// Draw the traces and the corner plot to STEM-trace.png/.svg and STEM-corner.png/.svg.
+        #[arg(long, value_name = "STEM")]
+        plot: Option<PathBuf>,
     },
     /// Studies that chart speed against accuracy.
     Study {
@@ -490,6 +496,7 @@ fn run(cli: Cli) -> Result<()> {
             setup,
             format,
             out,
+            plot,
         } => {
             let m = reg.get(&setup.model)?;
             let chans = setup.channels()?;
@@ -535,11 +542,19 @@ fn run(cli: Cli) -> Result<()> {
             }
             let ds = ds.ok_or_else(|| anyhow::anyhow!("internal: no dataset"))?;
             let obs = cuticle::batch::observations_for(&ds, m.as_ref(), &chans)?;
-            let f = cuticle::fit::fit_lm(m, obs, &spec)?;
+            let names: Vec<&str> = m.outputs().iter().map(|o| o.name).collect();
+            let f = cuticle::fit::fit_lm(m.clone(), obs.clone(), &spec)?;
             match format {
                 ReportFormat::Text => print!("{}", f.full()),
                 ReportFormat::Brief => println!("{}", f.brief()),
                 ReportFormat::Json => println!("{}", serde_json::to_string_pretty(&f)?),
+            }
+            if let Some(stem) = plot {
+                let title = format!("{} fit of {}", f.model, dataset.display());
+                let files = cuticle::report::fit_figure(&stem, &title, &obs, &f.predicted, &names)?;
+                for p in files {
+                    eprintln!("wrote {}", p.display());
+                }
             }
         }
         Cmd::Sample {
@@ -555,6 +570,7 @@ fn run(cli: Cli) -> Result<()> {
             resume,
             quiet,
             format,
+            plot,
         } => {
             let m = reg.get(&setup.model)?;
             let chans = setup.channels()?;
@@ -603,6 +619,13 @@ fn run(cli: Cli) -> Result<()> {
                     }
                 }
                 ListFormat::Json => println!("{}", serde_json::to_string_pretty(&r)?),
+            }
+            if let (Some(stem), Some(d)) = (plot, r.draws.as_ref()) {
+                let files =
+                    cuticle::report::chain_figures(&stem, &r.names, d, r.burn as usize, None)?;
+                for p in files {
+                    eprintln!("wrote {}", p.display());
+                }
             }
         }
         Cmd::Study {

@@ -4,6 +4,8 @@
 //! [`line_chart`] draws named series of (x, y) points with optional log axes — the shape of the
 //! speed-versus-accuracy and fit charts; richer plots build on the same backend set-up.
 
+pub mod figures;
+
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::Once;
@@ -21,7 +23,7 @@ pub struct PlotError {
     pub message: String,
 }
 
-fn register_font() {
+pub(crate) fn register_font() {
     REGISTER.call_once(|| {
         // The bytes are a fixed, valid TTF (tested); registration can only fail on bad bytes.
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
@@ -69,7 +71,7 @@ fn range(vals: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
     }
 }
 
-const COLORS: [RGBColor; 8] = [
+pub(crate) const COLORS: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
@@ -162,7 +164,7 @@ where
     Ok(())
 }
 
-fn tmp_path(path: &Path) -> PathBuf {
+pub(crate) fn tmp_path(path: &Path) -> PathBuf {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().to_string())
