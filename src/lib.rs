@@ -18,6 +18,7 @@ pub use cuticle_models as models;
 
 pub mod acquire;
 pub mod batch;
+pub mod compare;
 pub mod data;
 
 pub mod demo;
