@@ -124,14 +124,16 @@ pub struct EvidenceSettings {
 }
 
 impl Default for EvidenceSettings {
-    /// The fast default: ratio 1.6, ≤ 40 rungs, 300 burn-in + 600 steps.
+    /// The fast default: ratio 1.6 (stepping-stone's per-rung variance grows as
+    /// exp((ratio − 1)² d/2), so larger ratios need far more steps), ≤ 40 rungs, 100 burn-in +
+    /// 200 steps.
     fn default() -> Self {
         Self {
             walkers: 0,
             ratio: 1.6,
             max_temps: 40,
-            steps: 600,
-            burn: 300,
+            steps: 200,
+            burn: 100,
         }
     }
 }
@@ -397,11 +399,7 @@ pub fn check_geometry(model: &dyn Model, ds: &Dataset) -> Result<(), CompareErro
     }
     let mirror_only = !ins.contains(&Input::ThetaR);
     for i in 0..ds.len() {
-        let (ti, tr, ph) = (
-            ds.theta_i_deg()[i],
-            ds.theta_r_deg()[i],
-            ds.phi_deg()[i],
-        );
+        let (ti, tr, ph) = (ds.theta_i_deg()[i], ds.theta_r_deg()[i], ds.phi_deg()[i]);
         let off_mirror = (tr - ti).abs() > 1e-6 || ((ph - 180.0).abs() > 1e-6 && ti > 1e-9);
         if mirror_only && off_mirror {
             return Err(CompareError::Incompatible {
@@ -485,7 +483,13 @@ fn fit_best(
     let t0 = std::time::Instant::now();
     let fits: Vec<Result<FitSummary, fit::FitError>> = grid
         .par_iter()
-        .map(|starts| fit::fit_lm(model.clone(), obs.to_vec(), &spec_with_starts(&c.spec, starts)))
+        .map(|starts| {
+            fit::fit_lm(
+                model.clone(),
+                obs.to_vec(),
+                &spec_with_starts(&c.spec, starts),
+            )
+        })
         .collect();
     let secs = t0.elapsed().as_secs_f64();
     let mut best: Option<FitSummary> = None;
@@ -672,7 +676,8 @@ fn evidence(
         .fold(1.0f64, f64::min)
         .clamp(1e-14, 1e-2);
     let ratio = es.ratio.max(1.05);
-    let n_finite = (((1.0 / beta_min).ln() / ratio.ln()).ceil() as usize + 1).clamp(2, es.max_temps.max(2));
+    let n_finite =
+        (((1.0 / beta_min).ln() / ratio.ln()).ceil() as usize + 1).clamp(2, es.max_temps.max(2));
     let t_max = ratio.powi(n_finite as i32 - 1);
     let ladder = Ladder::geometric(n_finite, t_max, true).map_err(|e| e.to_string())?;
     let walkers = if es.walkers == 0 {
@@ -688,18 +693,33 @@ fn evidence(
         .map(|&beta| {
             (0..walkers)
                 .map(|_| {
-                    (0..dim)
-                        .map(|j| {
-                            let w = hi[j] - lo[j];
-                            let spread = if beta > 0.0 { se[j] / beta.sqrt() } else { f64::INFINITY };
-                            if spread >= 0.25 * w {
-                                lo[j] + w * rand::Rng::random::<f64>(&mut rng)
-                            } else {
-                                (x_hat[j] + spread * unit.sample(&mut rng))
-                                    .clamp(lo[j] + 1e-9 * w, hi[j] - 1e-9 * w)
-                            }
-                        })
-                        .collect()
+                    let mut draw = || -> Vec<f64> {
+                        (0..dim)
+                            .map(|j| {
+                                let w = hi[j] - lo[j];
+                                let spread = if beta > 0.0 {
+                                    se[j] / beta.sqrt()
+                                } else {
+                                    f64::INFINITY
+                                };
+                                if spread >= 0.25 * w {
+                                    lo[j] + w * rand::Rng::random::<f64>(&mut rng)
+                                } else {
+                                    (x_hat[j] + spread * unit.sample(&mut rng))
+                                        .clamp(lo[j] + 1e-9 * w, hi[j] - 1e-9 * w)
+                                }
+                            })
+                            .collect()
+                    };
+                    // A point the model refuses (a cross-parameter limit inside the box) is
+                    // drawn again; the optimum itself is always valid.
+                    for _ in 0..1000 {
+                        let x = draw();
+                        if objective.log_likelihood(&x).is_finite() {
+                            return x;
+                        }
+                    }
+                    x_hat.clone()
                 })
                 .collect()
         })
@@ -837,7 +857,10 @@ fn evaluate(
     let (evidence, evidence_missing) = match &settings.evidence {
         None => (None, Some("not requested (--no-evidence)".into())),
         Some(es) => {
-            let seed = settings.seed.wrapping_mul(1_000_003).wrapping_add(index as u64);
+            let seed = settings
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(index as u64);
             match evidence(&p.model, c, &p.obs, &full, es, seed) {
                 Ok(v) => (Some(v), None),
                 Err(e) => (None, Some(e)),
@@ -880,7 +903,11 @@ fn evaluate(
     }
 }
 
-fn argbest(rows: &[CompareRow], key: impl Fn(&CompareRow) -> Option<f64>, max: bool) -> Option<usize> {
+fn argbest(
+    rows: &[CompareRow],
+    key: impl Fn(&CompareRow) -> Option<f64>,
+    max: bool,
+) -> Option<usize> {
     let mut best: Option<(usize, f64)> = None;
     for (i, r) in rows.iter().enumerate() {
         if !r.usable() {
@@ -916,9 +943,8 @@ fn finish(rows: &mut [CompareRow]) -> Verdict {
         r.delta_aicc = b_aicc.and_then(|b| Some(aicc_or_aic(r)? - aicc_or_aic(&snapshot[b])?));
         r.delta_bic = b_bic.map(|b| r.bic - snapshot[b].bic);
         r.delta_cv = b_cv.and_then(|b| Some(r.cv.as_ref()?.mse - snapshot[b].cv.as_ref()?.mse));
-        r.delta_log_z = b_z.and_then(|b| {
-            Some(r.evidence.as_ref()?.log_z - snapshot[b].evidence.as_ref()?.log_z)
-        });
+        r.delta_log_z = b_z
+            .and_then(|b| Some(r.evidence.as_ref()?.log_z - snapshot[b].evidence.as_ref()?.log_z));
     }
     let label = |i: Option<usize>| i.map(|i| rows[i].label.clone());
     let mut text = String::new();
@@ -942,7 +968,10 @@ fn finish(rows: &mut [CompareRow]) -> Verdict {
     };
     if let Some(b) = b_z {
         let e = rows[b].evidence.as_ref().map(|e| (e.log_z, e.uncertainty));
-        match (e, runner_up(b, &|r| r.evidence.as_ref().map(|e| e.log_z), true)) {
+        match (
+            e,
+            runner_up(b, &|r| r.evidence.as_ref().map(|e| e.log_z), true),
+        ) {
             (Some((z, u)), Some(ru)) => {
                 let (z2, u2) = rows[ru]
                     .evidence
@@ -961,7 +990,11 @@ fn finish(rows: &mut [CompareRow]) -> Verdict {
                 );
             }
             _ => {
-                let _ = write!(text, "`{}` by evidence (no other row has one)", rows[b].label);
+                let _ = write!(
+                    text,
+                    "`{}` by evidence (no other row has one)",
+                    rows[b].label
+                );
             }
         }
     }
@@ -1091,7 +1124,10 @@ impl Comparison {
             "model comparison: {} observations, {} distinct geometries, {} folds, seed {}\n\n",
             self.n_obs,
             self.n_geometries,
-            self.rows.iter().find_map(|r| r.cv.as_ref().map(|c| c.folds)).unwrap_or(0),
+            self.rows
+                .iter()
+                .find_map(|r| r.cv.as_ref().map(|c| c.folds))
+                .unwrap_or(0),
             self.settings.seed
         );
         s += &table_text(&self.rows);
@@ -1125,7 +1161,11 @@ impl Comparison {
         let mut s = String::from(
             "label,model,k,n_obs,chi2,dof,reduced_chi2,aic,aicc,bic,cv_mse,cv_se,log_z,log_z_err,log_z_ti,delta_aic,delta_aicc,delta_bic,delta_cv,delta_log_z,converged,termination\n",
         );
-        let o = |v: Option<f64>| v.filter(|x| x.is_finite()).map(|x| x.to_string()).unwrap_or_default();
+        let o = |v: Option<f64>| {
+            v.filter(|x| x.is_finite())
+                .map(|x| x.to_string())
+                .unwrap_or_default()
+        };
         for r in &self.rows {
             let _ = writeln!(
                 s,
@@ -1165,11 +1205,10 @@ fn table_text(rows: &[CompareRow]) -> String {
         "model", "k", "chi2", "chi2/dof", "AIC", "AICc", "BIC", "held-out ± se", "ln Z ± err", "ΔAICc", "ΔBIC", "Δln Z"
     );
     for r in rows {
-        let cv = r
-            .cv
-            .as_ref()
-            .map(|c| format!("{:.3} ± {:.3}", c.mse, c.se))
-            .unwrap_or_else(|| "–".into());
+        let cv =
+            r.cv.as_ref()
+                .map(|c| format!("{:.3} ± {:.3}", c.mse, c.se))
+                .unwrap_or_else(|| "–".into());
         let z = r
             .evidence
             .as_ref()
@@ -1369,11 +1408,23 @@ fn apply(reg: &Registry, cur: &Candidate, ch: &Change) -> Option<Candidate> {
 }
 
 /// Decide one step: (accepted, Δ ln Z ± σ, paired CV gain ± se, ΔBIC, reason).
-type Decision = (bool, Option<(f64, f64)>, Option<(f64, f64)>, Option<f64>, String);
+type Decision = (
+    bool,
+    Option<(f64, f64)>,
+    Option<(f64, f64)>,
+    Option<f64>,
+    String,
+);
 
 fn decide(cur: &CompareRow, cand: &CompareRow, s: &SelectSettings) -> Decision {
     if !cand.usable() {
-        return (false, None, None, None, format!("the fit failed: {}", cand.termination));
+        return (
+            false,
+            None,
+            None,
+            None,
+            format!("the fit failed: {}", cand.termination),
+        );
     }
     let dz = match (&cand.evidence, &cur.evidence) {
         (Some(a), Some(b)) => Some((
@@ -1391,7 +1442,10 @@ fn decide(cur: &CompareRow, cand: &CompareRow, s: &SelectSettings) -> Decision {
     let cv_better = gain.map(|(g, se)| g > s.cv_sigmas * se && g > 0.0);
     let cv_not_worse = gain.map(|(g, se)| g >= -s.cv_sigmas * se);
     let ztxt = dz
-        .map(|(d, u)| format!("Δ ln Z = {d:.2} ± {u:.2} ({})", jeffreys(d.abs())))
+        .map(|(d, u)| {
+            let side = if d < 0.0 { "against: " } else { "" };
+            format!("Δ ln Z = {d:.2} ± {u:.2} ({side}{})", jeffreys(d.abs()))
+        })
         .unwrap_or_else(|| "no evidence".into());
     let cvtxt = gain
         .map(|(g, se)| format!("held-out gain {g:.4} ± {se:.4} ({:.1} se)", g / se))
@@ -1399,7 +1453,10 @@ fn decide(cur: &CompareRow, cand: &CompareRow, s: &SelectSettings) -> Decision {
     let (ok, why) = match s.rule {
         SelectRule::Evidence => match ev_ok {
             Some(true) => (true, format!("{ztxt} > {:.2}", s.log_z_threshold)),
-            Some(false) => (false, format!("{ztxt}: not above {:.2} and 2σ", s.log_z_threshold)),
+            Some(false) => (
+                false,
+                format!("{ztxt}: not above {:.2} and 2σ", s.log_z_threshold),
+            ),
             None => (false, "no evidence to decide by".into()),
         },
         SelectRule::HeldOut => match cv_better {
@@ -1414,7 +1471,10 @@ fn decide(cur: &CompareRow, cand: &CompareRow, s: &SelectSettings) -> Decision {
             ),
             (Some(true), Some(false)) => (
                 false,
-                format!("{ztxt}, but {cvtxt}: held-out error worse by more than {} se", s.cv_sigmas),
+                format!(
+                    "{ztxt}, but {cvtxt}: held-out error worse by more than {} se",
+                    s.cv_sigmas
+                ),
             ),
             (Some(false), _) => (
                 false,
@@ -1422,12 +1482,21 @@ fn decide(cur: &CompareRow, cand: &CompareRow, s: &SelectSettings) -> Decision {
             ),
             (None, _) => match cv_better {
                 Some(true) => (true, format!("no evidence; {cvtxt} > {} se", s.cv_sigmas)),
-                Some(false) => (false, format!("no evidence; {cvtxt}: not above {} se", s.cv_sigmas)),
+                Some(false) => (
+                    false,
+                    format!("no evidence; {cvtxt}: not above {} se", s.cv_sigmas),
+                ),
                 None => (false, "neither evidence nor held-out error".into()),
             },
         },
     };
-    (ok, dz, gain, dbic, format!("{why}; ΔBIC = {:.1}", cand.bic - cur.bic))
+    (
+        ok,
+        dz,
+        gain,
+        dbic,
+        format!("{why}; ΔBIC = {:.1}", cand.bic - cur.bic),
+    )
 }
 
 fn score(row: &CompareRow, rule: SelectRule) -> f64 {
@@ -1514,7 +1583,11 @@ pub fn select(
                     )
                 })
                 .collect();
-            reason += &format!("; best of {} alternatives ({})", tried.len(), others.join(", "));
+            reason += &format!(
+                "; best of {} alternatives ({})",
+                tried.len(),
+                others.join(", ")
+            );
         }
         let label = tried[best].0.label.clone();
         let rows: Vec<CompareRow> = tried.iter().map(|(_, r)| r.clone()).collect();
@@ -1546,8 +1619,16 @@ pub fn select(
         .collect();
     let why = format!(
         "added {} (each supported by the rule); left out {}",
-        if added.is_empty() { "nothing".to_string() } else { added.join(", ") },
-        if refused.is_empty() { "nothing".to_string() } else { refused.join(", ") }
+        if added.is_empty() {
+            "nothing".to_string()
+        } else {
+            added.join(", ")
+        },
+        if refused.is_empty() {
+            "nothing".to_string()
+        } else {
+            refused.join(", ")
+        }
     );
     Ok(Selection {
         ladder: ladder.name.clone(),
@@ -1565,6 +1646,35 @@ pub fn select(
 }
 
 impl Selection {
+    /// The steps as CSV.
+    pub fn csv(&self) -> String {
+        let mut s = String::from(
+            "step,rung,candidate,accepted,delta_log_z,delta_log_z_err,cv_gain,cv_gain_se,delta_bic,reason\n",
+        );
+        let o = |v: Option<f64>| {
+            v.filter(|x| x.is_finite())
+                .map(|x| x.to_string())
+                .unwrap_or_default()
+        };
+        for (i, st) in self.steps.iter().enumerate() {
+            let _ = writeln!(
+                s,
+                "{},{},{},{},{},{},{},{},{},{}",
+                i + 1,
+                st.rung,
+                st.candidate.as_deref().unwrap_or(""),
+                st.accepted,
+                o(st.delta_log_z.map(|d| d.0)),
+                o(st.delta_log_z.map(|d| d.1)),
+                o(st.cv_gain.map(|d| d.0)),
+                o(st.cv_gain.map(|d| d.1)),
+                o(st.delta_bic),
+                st.reason.replace(',', ";")
+            );
+        }
+        s
+    }
+
     /// The selection as text.
     pub fn text(&self) -> String {
         let mut s = format!(
@@ -1596,6 +1706,11 @@ impl Selection {
                 },
                 st.reason
             );
+            for r in &st.rows {
+                if let (Some(m), true) = (&r.evidence_missing, r.usable()) {
+                    s += &format!("   note: `{}`: no evidence: {m}\n", r.label);
+                }
+            }
         }
         s += &format!(
             "chosen: `{}` ({}; free {})\nwhy: {}\n({:.2} s)\n",
@@ -1618,7 +1733,9 @@ fn thickness_starts() -> Vec<f64> {
 /// The mirror-geometry ladder: `leaf_mirror_lambert` (bare Fresnel specular, unpolarized
 /// Lambertian diffuse; n_w and per-band c(λ) free) → + roughness σs ∈ [0, 500] nm → + wax film
 /// d ∈ [0, 3000] nm → + diffuse polarization (`leaf_mirror`: the diffuse light crosses the
-/// cuticle) → + λ-dependent n_w (slope ∈ [−1e-3, 1e-3] nm⁻¹). lc = 1200 nm, n_sub = 1.415 and
+/// cuticle) → + λ-dependent n_w (slope ∈ [−1.5e-4, 1.5e-4] nm⁻¹ with n_w ∈ [1.3, 2]: every point of the
+/// box keeps the wax law n_w(λ) ≥ 1 over 400–2500 nm that the leaf models enforce, so the
+/// uniform prior holds no point the model refuses; the thesis' −1.25e-4 lies inside). lc = 1200 nm, n_sub = 1.415 and
 /// Ω_d = 1 sr stay fixed.
 pub fn mirror_ladder() -> SelectLadder {
     SelectLadder {
@@ -1635,7 +1752,7 @@ pub fn mirror_ladder() -> SelectLadder {
                     ("n_w_slope".into(), 0.0),
                 ],
                 start: vec![("n_w".into(), 1.5), ("k_l".into(), 0.1)],
-                bounds: vec![("n_w".into(), 1.2, 2.0)],
+                bounds: vec![("n_w".into(), 1.3, 2.0)],
             },
             ..Default::default()
         },
@@ -1670,7 +1787,7 @@ pub fn mirror_ladder() -> SelectLadder {
                 label: "+ λ-dependent n_w".into(),
                 alternatives: vec![Change {
                     label: "+dn/dλ".into(),
-                    free: vec![("n_w_slope".into(), -1e-3, 1e-3)],
+                    free: vec![("n_w_slope".into(), -1.5e-4, 1.5e-4)],
                     start: vec![("n_w_slope".into(), 0.0)],
                     ..Default::default()
                 }],
@@ -1693,8 +1810,12 @@ pub fn brf_ladder() -> SelectLadder {
                 free: vec!["n_w".into(), "slope".into()],
                 per_band: vec!["k_l".into()],
                 fixed: vec![("n_w_slope".into(), 0.0)],
-                start: vec![("n_w".into(), 1.5), ("slope".into(), 0.3), ("k_l".into(), 0.1)],
-                bounds: vec![("n_w".into(), 1.2, 2.0), ("slope".into(), 0.01, 1.0)],
+                start: vec![
+                    ("n_w".into(), 1.5),
+                    ("slope".into(), 0.3),
+                    ("k_l".into(), 0.1),
+                ],
+                bounds: vec![("n_w".into(), 1.3, 2.0), ("slope".into(), 0.01, 1.0)],
             },
             ..Default::default()
         },
@@ -1733,7 +1854,7 @@ pub fn brf_ladder() -> SelectLadder {
                 label: "+ λ-dependent n_w".into(),
                 alternatives: vec![Change {
                     label: "+dn/dλ".into(),
-                    free: vec![("n_w_slope".into(), -1e-3, 1e-3)],
+                    free: vec![("n_w_slope".into(), -1.5e-4, 1.5e-4)],
                     start: vec![("n_w_slope".into(), 0.0)],
                     ..Default::default()
                 }],

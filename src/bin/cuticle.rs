@@ -152,6 +152,59 @@ enum Cmd {
         #[arg(long, value_enum, default_value = "text")]
         format: ListFormat,
     },
+    /// Compare candidate models on one dataset: χ²/dof, AIC, AICc, BIC, held-out-geometry
+    /// cross-validation and the tempered log evidence, with a verdict; `--select` climbs the
+    /// nesting ladder (Lambertian + Fresnel → + σs → GHS vs CT → + film → + diffuse
+    /// polarization → + λ-dependent n_w) adding a component only while the data support it.
+    Compare {
+        /// Dataset folder or CSV in the data-layer schema.
+        dataset: PathBuf,
+        /// Candidate model ids (comma separated), each with its default free set.
+        #[arg(long, value_delimiter = ',')]
+        models: Vec<String>,
+        /// Run the selection ladder for the dataset's geometry (mirror or BRF).
+        #[arg(long)]
+        select: bool,
+        /// Vary these parameters in every candidate that has them (comma separated).
+        #[arg(long, value_delimiter = ',')]
+        free: Vec<String>,
+        /// Hold a parameter in every candidate that has it: NAME=VALUE, repeatable.
+        #[arg(long = "fix", value_name = "NAME=VALUE")]
+        fix: Vec<String>,
+        /// Bounds (also the evidence prior's box) in every candidate that has it: NAME=LO:HI.
+        #[arg(long = "bounds", value_name = "NAME=LO:HI")]
+        bounds: Vec<String>,
+        /// Fit only these channels (default: s,p when present, else total).
+        #[arg(long, value_delimiter = ',')]
+        channels: Vec<String>,
+        /// Seed of the folds and the samplers.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Cross-validation folds over distinct geometries (0: one per geometry, at most 40).
+        #[arg(long, default_value_t = 0)]
+        folds: usize,
+        /// Skip the log evidence (selection then uses the held-out error).
+        #[arg(long)]
+        no_evidence: bool,
+        /// Evidence: steps per rung after burn-in.
+        #[arg(long, default_value_t = 600)]
+        evidence_steps: u64,
+        /// Evidence: burn-in steps (ladder adaptation).
+        #[arg(long, default_value_t = 300)]
+        evidence_burn: u64,
+        /// Evidence: temperature ratio of adjacent rungs.
+        #[arg(long, default_value_t = 1.6)]
+        evidence_ratio: f64,
+        /// Selection: Δ ln Z needed to add a component (default ln 10: Bayes factor 10).
+        #[arg(long, default_value_t = std::f64::consts::LN_10)]
+        threshold: f64,
+        /// Selection rule: both (evidence, held-out not worse), evidence, held-out.
+        #[arg(long, value_enum, default_value = "both")]
+        rule: RuleArg,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "text")]
+        format: CompareFormat,
+    },
     /// Studies that chart speed against accuracy.
     Study {
         #[command(subcommand)]
@@ -313,6 +366,20 @@ enum TableFormat {
     Csv,
 }
 
+#[derive(Clone, Copy, ValueEnum)]
+enum CompareFormat {
+    Text,
+    Json,
+    Csv,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum RuleArg {
+    Both,
+    Evidence,
+    HeldOut,
+}
+
 #[derive(Subcommand)]
 enum ShowCmd {
     /// Parameter table (name, symbol, unit, default, range, doc) and outputs of one model.
@@ -370,6 +437,43 @@ fn write_atomic(path: &Path, write: impl FnOnce(&mut dyn Write) -> Result<()>) -
         let _ = std::fs::remove_file(&tmp);
     }
     res
+}
+
+/// `NAME=LO:HI`.
+fn parse_bound(t: &str) -> Result<(String, f64, f64)> {
+    let bad = || anyhow::anyhow!("--bounds `{t}`: expected NAME=LO:HI, e.g. sigma_nm=10:250");
+    let (n, r) = t.split_once('=').ok_or_else(bad)?;
+    let (lo, hi) = r.split_once(':').ok_or_else(bad)?;
+    Ok((
+        n.trim().to_string(),
+        lo.trim().parse().map_err(|_| bad())?,
+        hi.trim().parse().map_err(|_| bad())?,
+    ))
+}
+
+/// The channels to fit: as given, else s and p when both are present, else total.
+fn channel_set(
+    ds: &cuticle::data::Dataset,
+    channels: &[String],
+) -> Result<Vec<cuticle::data::Channel>> {
+    use cuticle::data::Channel;
+    let mut chans = Vec::new();
+    for c in channels {
+        chans.push(Channel::parse(c).ok_or_else(|| {
+            anyhow::anyhow!(
+                "--channels: `{c}` is not a channel (total, s, p, stokes_q, stokes_u, pol, unpol)"
+            )
+        })?);
+    }
+    if chans.is_empty() {
+        let has = |c: Channel| ds.channel().contains(&c);
+        chans = if has(Channel::S) && has(Channel::P) {
+            vec![Channel::S, Channel::P]
+        } else {
+            vec![Channel::Total]
+        };
+    }
+    Ok(chans)
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -603,6 +707,146 @@ fn run(cli: Cli) -> Result<()> {
                     }
                 }
                 ListFormat::Json => println!("{}", serde_json::to_string_pretty(&r)?),
+            }
+        }
+        Cmd::Compare {
+            dataset,
+            models,
+            select,
+            free,
+            fix,
+            bounds,
+            channels,
+            seed,
+            folds,
+            no_evidence,
+            evidence_steps,
+            evidence_burn,
+            evidence_ratio,
+            threshold,
+            rule,
+            format,
+        } => {
+            let ds = cuticle::data::Dataset::load(&dataset)?;
+            let chans = channel_set(&ds, &channels)?;
+            let ds = ds.filter(|r| chans.contains(&r.channel));
+            let fixed: Vec<(String, f64)> = fix
+                .iter()
+                .map(|s| parse_assignment(s))
+                .collect::<Result<_, _>>()?;
+            let bounds: Vec<(String, f64, f64)> = bounds
+                .iter()
+                .map(|b| parse_bound(b))
+                .collect::<Result<_>>()?;
+            let mut cands = Vec::new();
+            for id in &models {
+                let m = reg.get(id)?;
+                let has = |n: &str| m.params().iter().any(|p| p.name == n);
+                let mut c = cuticle::compare::Candidate::of(id);
+                let (df, dp) = cuticle::fit::default_free(m.as_ref());
+                c.spec.free = df;
+                c.spec.per_band = dp;
+                for n in free.iter().filter(|n| has(n)) {
+                    if !c.spec.free.contains(n) {
+                        c.spec.free.push(n.clone());
+                    }
+                }
+                c.spec.fixed = fixed.iter().filter(|(n, _)| has(n)).cloned().collect();
+                c.spec
+                    .free
+                    .retain(|n| !c.spec.fixed.iter().any(|(f, _)| f == n));
+                c.spec
+                    .per_band
+                    .retain(|n| !c.spec.fixed.iter().any(|(f, _)| f == n));
+                c.spec.bounds = bounds.iter().filter(|(n, _, _)| has(n)).cloned().collect();
+                cands.push(c);
+            }
+            for n in free
+                .iter()
+                .chain(fixed.iter().map(|(n, _)| n))
+                .chain(bounds.iter().map(|(n, _, _)| n))
+            {
+                if !models.is_empty()
+                    && !cands.iter().any(|c| {
+                        reg.get(&c.model)
+                            .map(|m| m.params().iter().any(|p| p.name == n.as_str()))
+                            .unwrap_or(false)
+                    })
+                {
+                    anyhow::bail!(
+                        "parameter `{n}`: no candidate in --models {} has it; `cuticle models show ID` lists each model's parameters",
+                        models.join(",")
+                    );
+                }
+            }
+            if models.is_empty() && !select {
+                anyhow::bail!("--models: give candidate model ids (e.g. --models leaf_mirror,leaf_mirror_lambert) or --select");
+            }
+            if !(evidence_ratio.is_finite() && evidence_ratio > 1.0) {
+                anyhow::bail!("--evidence-ratio {evidence_ratio}: must be > 1, e.g. 1.6");
+            }
+            if evidence_steps < 10 {
+                anyhow::bail!("--evidence-steps {evidence_steps}: at least 10 (default 600)");
+            }
+            let settings = cuticle::compare::CompareSettings {
+                seed,
+                folds,
+                evidence: (!no_evidence).then(|| cuticle::compare::EvidenceSettings {
+                    steps: evidence_steps,
+                    burn: evidence_burn,
+                    ratio: evidence_ratio,
+                    ..Default::default()
+                }),
+            };
+            let cmp = if cands.is_empty() {
+                None
+            } else {
+                Some(cuticle::compare::compare(&reg, &ds, &cands, &settings)?)
+            };
+            let sel = if select {
+                let s = cuticle::compare::SelectSettings {
+                    compare: settings.clone(),
+                    rule: match (rule, no_evidence) {
+                        (_, true) => cuticle::compare::SelectRule::HeldOut,
+                        (RuleArg::Both, _) => cuticle::compare::SelectRule::Both,
+                        (RuleArg::Evidence, _) => cuticle::compare::SelectRule::Evidence,
+                        (RuleArg::HeldOut, _) => cuticle::compare::SelectRule::HeldOut,
+                    },
+                    log_z_threshold: threshold,
+                    ..Default::default()
+                };
+                let ladder = cuticle::compare::ladder_for(&ds);
+                Some(cuticle::compare::select(&reg, &ds, &ladder, &s)?)
+            } else {
+                None
+            };
+            match format {
+                CompareFormat::Text => {
+                    if let Some(c) = &cmp {
+                        print!("{}", c.text());
+                    }
+                    if let Some(s) = &sel {
+                        if cmp.is_some() {
+                            println!();
+                        }
+                        print!("{}", s.text());
+                    }
+                }
+                CompareFormat::Csv => {
+                    if let Some(c) = &cmp {
+                        print!("{}", c.csv());
+                    }
+                    if let Some(s) = &sel {
+                        print!("{}", s.csv());
+                    }
+                }
+                CompareFormat::Json => println!(
+                    "{}",
+                    serde_json::to_string_pretty(&serde_json::json!({
+                        "comparison": cmp,
+                        "selection": sel,
+                    }))?
+                ),
             }
         }
         Cmd::Study {
