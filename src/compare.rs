@@ -535,6 +535,10 @@ fn free_vector(s: &FitSummary) -> Vec<f64> {
     s.lm.x.clone()
 }
 
+/// One fold's scored rows (row index, squared standardised residual) and whether its refit
+/// converged.
+type FoldScore = Result<(Vec<(usize, f64)>, bool), String>;
+
 /// Held-out-geometry cross-validation of a fitted candidate.
 fn cross_validate(
     model: &Arc<dyn Model>,
@@ -551,7 +555,7 @@ fn cross_validate(
         .map(|s| s.as_str())
         .zip(x_full.iter().copied())
         .collect();
-    let results: Vec<Result<(Vec<(usize, f64)>, bool), String>> = (0..k)
+    let results: Vec<FoldScore> = (0..k)
         .into_par_iter()
         .map(|f| {
             let train: Vec<Observation> = obs
@@ -1876,23 +1880,39 @@ pub fn ladder_for(ds: &Dataset) -> SelectLadder {
     }
 }
 
-/// A simulated mirror-mode dataset (for tests and examples): `model` (a mirror composite)
-/// evaluated with `truth` (other parameters at their defaults; `k_l` per band from `k_l`) at
-/// θ ∈ `angles_deg` × `bands_nm`, channels s and p, Gaussian noise of `noise_rel` × value,
-/// seeded.
+/// A simulated mirror-mode measurement (for tests and examples).
+#[derive(Clone, Debug)]
+pub struct MirrorSim<'a> {
+    /// A mirror composite id, e.g. `leaf_mirror`.
+    pub model: &'a str,
+    /// Parameter values (others at their defaults; `k_l` from [`MirrorSim::k_l`]).
+    pub truth: &'a [(&'a str, f64)],
+    /// c(λ) per band.
+    pub k_l: &'a [f64],
+    /// θ = θi = θr (deg).
+    pub angles_deg: &'a [f64],
+    /// Bands (nm).
+    pub bands_nm: &'a [f64],
+    /// Gaussian noise σ = `noise_rel` × value.
+    pub noise_rel: f64,
+    /// Noise seed.
+    pub seed: u64,
+}
+
+/// Simulate `sim`: the model at θ × bands, channels s and p, seeded Gaussian noise.
 ///
 /// # Errors
 /// An unknown model or parameter, a model refusal.
-pub fn simulate_mirror(
-    reg: &Registry,
-    model: &str,
-    truth: &[(&str, f64)],
-    k_l: &[f64],
-    angles_deg: &[f64],
-    bands_nm: &[f64],
-    noise_rel: f64,
-    seed: u64,
-) -> Result<Dataset, String> {
+pub fn simulate_mirror(reg: &Registry, sim: &MirrorSim<'_>) -> Result<Dataset, String> {
+    let MirrorSim {
+        model,
+        truth,
+        k_l,
+        angles_deg,
+        bands_nm,
+        noise_rel,
+        seed,
+    } = *sim;
     let m = reg.get(model).map_err(|e| e.to_string())?;
     for (n, _) in truth {
         if !m.params().iter().any(|p| p.name == *n) {

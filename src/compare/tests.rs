@@ -15,17 +15,19 @@ fn angles() -> Vec<f64> {
 fn leaf(thickness_nm: f64, seed: u64) -> Dataset {
     simulate_mirror(
         &reg(),
-        "leaf_mirror",
-        &[
-            ("sigma_nm", 70.0),
-            ("n_w", 1.5),
-            ("thickness_nm", thickness_nm),
-        ],
-        &K_L,
-        &angles(),
-        &BANDS,
-        0.02,
-        seed,
+        &MirrorSim {
+            model: "leaf_mirror",
+            truth: &[
+                ("sigma_nm", 70.0),
+                ("n_w", 1.5),
+                ("thickness_nm", thickness_nm),
+            ],
+            k_l: &K_L,
+            angles_deg: &angles(),
+            bands_nm: &BANDS,
+            noise_rel: 0.02,
+            seed,
+        },
     )
     .unwrap()
 }
