@@ -1087,6 +1087,13 @@ pub fn compare(
     settings: &CompareSettings,
 ) -> Result<Comparison, CompareError> {
     let t0 = std::time::Instant::now();
+    if ds.is_empty() {
+        return Err(CompareError::Empty(
+            "the dataset has no rows to fit (after the channel selection); pick channels it holds \
+             with --channels (e.g. s,p or total)"
+                .into(),
+        ));
+    }
     if candidates.is_empty() {
         return Err(CompareError::Empty(
             "no candidate models; give --models a,b,c or --select".into(),
@@ -1527,6 +1534,13 @@ pub fn select(
     s: &SelectSettings,
 ) -> Result<Selection, CompareError> {
     let t0 = std::time::Instant::now();
+    if ds.is_empty() {
+        return Err(CompareError::Empty(
+            "the dataset has no rows to fit (after the channel selection); pick channels it holds \
+             with --channels (e.g. s,p or total)"
+                .into(),
+        ));
+    }
     let (fold, k, _) = fold_assignment(ds, s.compare.folds, s.compare.seed);
     let base_p = prepare(reg, &ladder.base, ds)?;
     let mut idx = 0usize;
