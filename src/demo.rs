@@ -11,6 +11,7 @@
 //! `fit.json`, `fit_params.csv`, `fit_mirror.png/.svg`, `chains/` (chain.csv, state.json,
 //! summary.json), `posterior-trace/-corner.png/.svg`, `report.md`.
 
+use crate::compare::{compare, Candidate, CompareSettings, EvidenceSettings};
 use crate::fit::{fit_lm, FitSpec};
 use crate::problem::Observation;
 use crate::registry::Registry;
@@ -75,6 +76,8 @@ pub struct DemoSummary {
     pub sigma_posterior_95_nm: (f64, f64),
     /// Whether the sampler met its convergence rule.
     pub posterior_converged: bool,
+    /// The comparison's verdict, in words.
+    pub comparison_verdict: String,
     /// Files written.
     pub files: Vec<String>,
 }
@@ -309,6 +312,47 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
         files.extend(figs.iter().map(|p| p.display().to_string()));
     }
 
+    // Model comparison on the same four bands: the thesis model against the same model
+    // without diffuse polarization (unpolarized Lambertian diffuse part).
+    let measured_ds = crate::data::Dataset::load(&measured).map_err(|e| internal(&e))?;
+    let sub_ds = measured_ds.filter(|r| sub_bands.contains(&r.wavelength_nm));
+    let cands: Vec<Candidate> = ["leaf_mirror", "leaf_mirror_lambert"]
+        .iter()
+        .map(|id| -> Result<Candidate, DemoError> {
+            let m = reg.get(id).map_err(|e| internal(&e))?;
+            let has = |n: &str| m.params().iter().any(|p| p.name == n);
+            let mut c = Candidate::of(id);
+            c.spec = FitSpec {
+                free: spec.free.clone(),
+                per_band: spec.per_band.clone(),
+                fixed: spec.fixed.iter().filter(|(n, _)| has(n)).cloned().collect(),
+                start: spec.start.clone(),
+                bounds: spec.bounds.clone(),
+            };
+            Ok(c)
+        })
+        .collect::<Result<_, _>>()?;
+    let cmp = compare(
+        &reg,
+        &sub_ds,
+        &cands,
+        &CompareSettings {
+            seed: opts.seed,
+            evidence: Some(EvidenceSettings {
+                steps: 400,
+                ..EvidenceSettings::default()
+            }),
+            ..CompareSettings::default()
+        },
+    )
+    .map_err(|e| internal(&e))?;
+    let cmp_json = opts.out_dir.join("compare.json");
+    write_atomic(
+        &cmp_json,
+        &serde_json::to_string_pretty(&cmp).map_err(|e| internal(&e))?,
+    )?;
+    files.push(cmp_json.display().to_string());
+
     let post_sigma = post
         .params
         .iter()
@@ -327,6 +371,7 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
         sigma_posterior_median_nm: post_sigma.median,
         sigma_posterior_95_nm: (post_sigma.q025, post_sigma.q975),
         posterior_converged: post.converged,
+        comparison_verdict: cmp.verdict.text.clone(),
         files: files.clone(),
     };
     let mut md = String::new();
@@ -383,6 +428,11 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
             "\n![traces](posterior-trace.png)\n\n![corner plot, truth in red](posterior-corner.png)\n"
         );
     }
+    let _ = writeln!(
+        md,
+        "\n## Model comparison (same four bands): with and without diffuse polarization\n"
+    );
+    let _ = writeln!(md, "```text\n{}```", cmp.text());
     let _ = writeln!(md, "\nFiles: {}", files.join(", "));
     let report_md = opts.out_dir.join("report.md");
     write_atomic(&report_md, &md)?;
@@ -422,6 +472,13 @@ mod tests {
         let (lo, hi) = s.sigma_posterior_95_nm;
         assert!(lo < s.sigma_posterior_median_nm && s.sigma_posterior_median_nm < hi);
         assert!(s.posterior_converged);
+        // The truth has diffuse polarization: the comparison must prefer the model with it.
+        assert!(
+            s.comparison_verdict
+                .starts_with("`leaf_mirror` by evidence"),
+            "{}",
+            s.comparison_verdict
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 }
