@@ -29,6 +29,7 @@ pub mod par;
 #[cfg(feature = "plot")]
 pub mod plot;
 pub mod problem;
+pub mod prospect_fit;
 #[cfg(feature = "python")]
 pub mod python;
 pub mod reduce;

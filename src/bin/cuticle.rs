@@ -202,6 +202,30 @@ enum ValidateCmd {
         #[arg(long, value_enum, default_value = "text")]
         format: TableFormat,
     },
+    /// PROSPECT-D inversion of the 276 ANGERS leaves (R and T) on the full range and the
+    /// published optimal windows, against the published accuracy (SPEC §9); exits 1 if a bar
+    /// is missed.
+    Angers {
+        /// The ANGERS folder (biochemistry.csv, reflectance.csv, transmittance.csv).
+        #[arg(long, value_name = "DIR", default_value = "../shared/data/prospect/datasets/angers")]
+        data: PathBuf,
+        /// Invert on this window only (nm), e.g. 400:2500 or 700:720; default: the full range
+        /// and the windows 700:720 (Cab), 520:560 (Car), 1700:2400 (EWT, LMA).
+        #[arg(long, value_name = "LO:HI")]
+        window: Option<String>,
+        /// Merit: `rmse-sum` (RMSE(R) + RMSE(T), SPEC §9) or `lsq` (sum of squares).
+        #[arg(long, default_value = "rmse-sum")]
+        merit: String,
+        /// stdout: `text` (accuracy summary) or `csv` (per-leaf table).
+        #[arg(long, value_enum, default_value = "text")]
+        format: TableFormat,
+        /// Also write the per-leaf CSV table to this file (atomically).
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+        /// Also write the accuracy summary as CSV to this file (atomically).
+        #[arg(long, value_name = "FILE")]
+        summary_csv: Option<PathBuf>,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -487,6 +511,57 @@ fn run(cli: Cli) -> Result<()> {
             let summary = nist::nist_summary(&results);
             if !summary.meets_bar {
                 eprintln!("error: the NIST StRD bar is not met (see the table)");
+                std::process::exit(1);
+            }
+        }
+        Cmd::Validate {
+            what:
+                ValidateCmd::Angers {
+                    data,
+                    window,
+                    merit,
+                    format,
+                    out,
+                    summary_csv,
+                },
+        } => {
+            use cuticle::prospect_fit::{angers, Merit};
+            let merit = match merit.as_str() {
+                "rmse-sum" => Merit::RmseSum,
+                "lsq" => Merit::LeastSquares,
+                other => anyhow::bail!("--merit {other}: choose `rmse-sum` or `lsq`"),
+            };
+            let configs = match &window {
+                None => angers::default_configs(),
+                Some(w) => {
+                    let (lo, hi) = w
+                        .split_once(':')
+                        .and_then(|(a, b)| Some((a.trim().parse::<f64>().ok()?, b.trim().parse::<f64>().ok()?)))
+                        .filter(|(a, b)| a.is_finite() && b.is_finite() && a < b)
+                        .ok_or_else(|| anyhow::anyhow!("--window {w}: give LO:HI in nm with LO < HI, e.g. 400:2500 or 700:720"))?;
+                    vec![angers::window_config(lo, hi)]
+                }
+            };
+            if !data.is_dir() {
+                anyhow::bail!(
+                    "ANGERS data folder `{}` not found; pass it with --data DIR (it holds biochemistry.csv, reflectance.csv, transmittance.csv)",
+                    data.display()
+                );
+            }
+            let leaves = angers::load(&data)?;
+            let study = angers::run_study(&leaves, &configs, merit);
+            if let Some(path) = &out {
+                write_atomic(path, |w| Ok(w.write_all(angers::leaf_csv(&study).as_bytes())?))?;
+            }
+            if let Some(path) = &summary_csv {
+                write_atomic(path, |w| Ok(w.write_all(angers::summary_csv(&study).as_bytes())?))?;
+            }
+            match format {
+                TableFormat::Text => print!("{}", angers::summary_text(&study)),
+                TableFormat::Csv => print!("{}", angers::leaf_csv(&study)),
+            }
+            if !study.all_met() {
+                eprintln!("error: a published ANGERS accuracy bar is missed (see the summary)");
                 std::process::exit(1);
             }
         }
