@@ -103,8 +103,17 @@ pub const IDX_ALPHA: usize = 7;
 
 /// Most re-solves of the [`Merit::RmseSum`] fixed-point iteration after the first solve.
 pub const MAX_REWEIGHTS: usize = 6;
-/// The fixed-point iteration stops when `w_R/w_T` changes by less than this, relative.
-const REWEIGHT_RTOL: f64 = 1e-3;
+/// The fixed-point iteration stops when `RMSE_R/RMSE_T` changes by less than this, relative
+/// (a change of 1 % moves the contents by ~1e-3 of their standard error on ANGERS).
+const REWEIGHT_RTOL: f64 = 1e-2;
+/// The same on the coarse stage.
+const COARSE_REWEIGHT_RTOL: f64 = 3e-3;
+/// Windows with at least this many bands start with a coarse stage.
+const COARSE_MIN_BANDS: usize = 400;
+/// Bands of the coarse stage (about).
+const COARSE_BANDS: usize = 150;
+/// LM tolerances of the coarse stage.
+const COARSE_TOL: f64 = 1e-6;
 /// Windows with at least this many integer-nm bands evaluate residuals through the full
 /// 2101-band fast path (cheaper than per-band evaluation beyond about a third of the table).
 const SPECTRUM_PATH_MIN_BANDS: usize = 700;
@@ -239,9 +248,9 @@ impl InvertOptions {
 /// The inversion's default LM settings: relative tolerances 1e-10.
 pub fn default_settings() -> LmSettings {
     LmSettings {
-        ftol: 1e-10,
-        xtol: 1e-10,
-        gtol: 1e-10,
+        ftol: 1e-8,
+        xtol: 1e-8,
+        gtol: 1e-5,
         max_evaluations: 400,
         ..LmSettings::default()
     }
@@ -358,8 +367,10 @@ pub struct InversionReport {
     pub termination: Termination,
     /// `termination` is a convergence (of every solve of the fixed-point iteration).
     pub converged: bool,
-    /// Solves made (1 + re-solves of the fixed-point iteration).
+    /// Solves made, coarse stage included (module doc).
     pub solves: usize,
+    /// Solves of the coarse stage (on every k-th band).
+    pub coarse_solves: usize,
     /// Residual evaluations over all solves (the start step's included).
     pub nfev: usize,
     /// Jacobian evaluations over all solves.
@@ -546,6 +557,25 @@ struct Bands {
 impl Bands {
     fn len(&self) -> usize {
         self.consts.len()
+    }
+
+    /// Every `k`-th band (and the measurements on them), evaluated band by band.
+    fn every(&self, k: usize) -> Bands {
+        let k = k.max(1);
+        let keep = |i: usize| i % k == 0;
+        let sub = |obs: &[(usize, f64)]| -> Vec<(usize, f64)> {
+            obs.iter()
+                .filter(|(i, _)| keep(*i))
+                .map(|&(i, v)| (i / k, v))
+                .collect()
+        };
+        Bands {
+            consts: self.consts.iter().step_by(k).copied().collect(),
+            rows: None,
+            talf: self.talf.iter().step_by(k).copied().collect(),
+            r_obs: sub(&self.r_obs),
+            t_obs: sub(&self.t_obs),
+        }
     }
 
     /// Model R and T at every band for the full parameter vector `p`.
@@ -903,51 +933,43 @@ pub fn invert_leaf(
     );
     let n_r = bands.r_obs.len();
     let n_t = bands.t_obs.len();
-    let inv_sqrt = |n: usize| if n > 0 { 1.0 / (n as f64).sqrt() } else { 1.0 };
-    let mut w = match opts.merit {
-        Merit::RmseSum => [inv_sqrt(n_r), inv_sqrt(n_t)],
-        Merit::LeastSquares => [1.0, 1.0],
-    };
     let mut x: Vec<f64> = free.iter().map(|&i| start[i]).collect();
-    let (mut nfev, mut njev, mut iterations, mut solves) = (0, 0, 0, 0);
-    let mut all_converged = true;
-    let mut report: LmReport;
-    loop {
-        let prob = LeafProblem {
-            bands: &bands,
+    let mut tally = Tally::default();
+    let mut e = [1.0, 1.0];
+    // Coarse stage: the same problem on every k-th band (about COARSE_BANDS of them), cheap,
+    // brings x and the merit's weights close to their final values.
+    if bands.len() >= COARSE_MIN_BANDS {
+        let coarse = bands.every(bands.len().div_ceil(COARSE_BANDS));
+        let settings = LmSettings {
+            ftol: COARSE_TOL,
+            xtol: COARSE_TOL,
+            gtol: COARSE_TOL,
+            ..opts.settings.clone()
+        };
+        let st = Stage {
+            bands: &coarse,
             free: &free,
             base: p0,
-            w,
+            bounds: &bounds,
+            merit: opts.merit,
+            settings: &settings,
+            rtol: COARSE_REWEIGHT_RTOL,
+            rmse_bands: &bands,
         };
-        report = solve(&prob, &x, &bounds, &opts.settings)?;
-        solves += 1;
-        nfev += report.nfev;
-        njev += report.njev;
-        iterations += report.iterations;
-        all_converged &= report.termination.is_success();
-        x.clone_from(&report.x);
-        if opts.merit != Merit::RmseSum
-            || n_r == 0
-            || n_t == 0
-            || !report.termination.is_success()
-            || solves > MAX_REWEIGHTS
-        {
-            break;
-        }
-        let (rr, rt) = rmse(&bands, &prob.full(&x))?;
-        if !(rr > 0.0 && rt > 0.0) {
-            break;
-        }
-        let w_new = [1.0 / (n_r as f64 * rr).sqrt(), 1.0 / (n_t as f64 * rt).sqrt()];
-        let ratio_old = w[0] / w[1];
-        let ratio_new = w_new[0] / w_new[1];
-        // Keep the weights' overall scale near the first solve's, so σ̂² stays comparable.
-        let s = (w[0] * w[1] / (w_new[0] * w_new[1])).sqrt();
-        w = [w_new[0] * s, w_new[1] * s];
-        if ((ratio_new - ratio_old) / ratio_old).abs() < REWEIGHT_RTOL && solves > 1 {
-            break;
-        }
+        st.run(&mut x, &mut e, &mut tally)?;
+        tally.coarse_solves = tally.solves;
     }
+    let st = Stage {
+        bands: &bands,
+        free: &free,
+        base: p0,
+        bounds: &bounds,
+        merit: opts.merit,
+        settings: &opts.settings,
+        rtol: REWEIGHT_RTOL,
+        rmse_bands: &bands,
+    };
+    let (report, w) = st.run(&mut x, &mut e, &mut tally)?;
     let prob = LeafProblem {
         bands: &bands,
         free: &free,
@@ -991,14 +1013,115 @@ pub fn invert_leaf(
         chi2: report.chi2,
         dof: report.dof,
         termination: report.termination.clone(),
-        converged: all_converged,
-        solves,
-        nfev,
-        njev,
-        iterations,
+        converged: tally.all_ok && report.termination.is_success(),
+        solves: tally.solves,
+        coarse_solves: tally.coarse_solves,
+        nfev: tally.nfev,
+        njev: tally.njev,
+        iterations: tally.iterations,
         start,
         time_s: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// Counters summed over the solves of one inversion.
+struct Tally {
+    nfev: usize,
+    njev: usize,
+    iterations: usize,
+    solves: usize,
+    coarse_solves: usize,
+    /// Every solve so far converged.
+    all_ok: bool,
+}
+
+impl Default for Tally {
+    fn default() -> Self {
+        Tally {
+            nfev: 0,
+            njev: 0,
+            iterations: 0,
+            solves: 0,
+            coarse_solves: 0,
+            all_ok: true,
+        }
+    }
+}
+
+/// One stage of the inversion: the merit's solves on one band set.
+struct Stage<'a> {
+    bands: &'a Bands,
+    free: &'a [usize],
+    base: [f64; 8],
+    bounds: &'a Bounds,
+    merit: Merit,
+    settings: &'a LmSettings,
+    rtol: f64,
+    /// Bands on which the RMSEs that set the weights are measured (the full set also on the
+    /// coarse stage, so that its fixed point is the full problem's, up to the coarse optimum's
+    /// offset).
+    rmse_bands: &'a Bands,
+}
+
+impl Stage<'_> {
+    /// Residual weights from the RMSE estimates `e` (module doc: `w² = 1/(n·RMSE)`), scaled
+    /// so that only the ratio `e_R/e_T` matters.
+    fn weights(&self, e: &[f64; 2]) -> [f64; 2] {
+        if self.merit == Merit::LeastSquares {
+            return [1.0, 1.0];
+        }
+        let g = (e[0] * e[1]).sqrt();
+        let w = |n: usize, ei: f64| {
+            if n == 0 {
+                1.0
+            } else {
+                1.0 / (n as f64 * ei / g).sqrt()
+            }
+        };
+        [w(self.bands.r_obs.len(), e[0]), w(self.bands.t_obs.len(), e[1])]
+    }
+
+    /// Solve from `x` with the weights of `e`; for [`Merit::RmseSum`] re-solve with the RMSEs
+    /// of the optimum until their ratio settles (relative change < `rtol`). Updates `x`, `e`.
+    fn run(
+        &self,
+        x: &mut Vec<f64>,
+        e: &mut [f64; 2],
+        tally: &mut Tally,
+    ) -> Result<(LmReport, [f64; 2]), InversionError> {
+        let both = !self.bands.r_obs.is_empty() && !self.bands.t_obs.is_empty();
+        let mut k = 0;
+        loop {
+            let w = self.weights(e);
+            let prob = LeafProblem {
+                bands: self.bands,
+                free: self.free,
+                base: self.base,
+                w,
+            };
+            let report = solve(&prob, x, self.bounds, self.settings)?;
+            tally.solves += 1;
+            tally.nfev += report.nfev;
+            tally.njev += report.njev;
+            tally.iterations += report.iterations;
+            tally.all_ok &= report.termination.is_success();
+            if std::env::var_os("PF_DEBUG").is_some() { eprintln!("bands {} nfev {} njev {} it {} {:?} x {:?} e {:?}", self.bands.len(), report.nfev, report.njev, report.iterations, report.termination, report.x, e); }
+            x.clone_from(&report.x);
+            if self.merit != Merit::RmseSum || !both || !report.termination.is_success() {
+                return Ok((report, w));
+            }
+            let (rr, rt) = rmse(self.rmse_bands, &prob.full(x))?;
+            if !(rr > 0.0 && rt > 0.0) {
+                return Ok((report, w));
+            }
+            let change = ((rr / rt) / (e[0] / e[1]) - 1.0).abs();
+            *e = [rr, rt];
+            k += 1;
+            if change < self.rtol || k > MAX_REWEIGHTS {
+                return Ok((report, w));
+            }
+        }
+    }
 }
 
 fn missing_text(m: MissingStderr, b: BoundState) -> &'static str {

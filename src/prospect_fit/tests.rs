@@ -5,17 +5,25 @@ use super::*;
 fn explore() {
     let dir = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/prospect/datasets/angers"));
     let leaves = angers::load(dir).unwrap();
-    for (tol, gtol, merit, start) in [(1e-10, 1e-10, Merit::RmseSum, Start::Auto), (1e-10, 1e-10, Merit::LeastSquares, Start::Auto),(1e-10, 1e-10, Merit::LeastSquares, Start::Given), (1e-8, 1e-6, Merit::LeastSquares, Start::Auto), (1e-8, 1e-6, Merit::RmseSum, Start::Auto)] {
+    let nl = 40;
+    for merit in [Merit::LeastSquares, Merit::RmseSum] {
         let mut o = InvertOptions::default();
-        o.settings.ftol = tol; o.settings.xtol = tol; o.settings.gtol = gtol; o.merit = merit; o.start = start;
-        let mut tot = (0, 0, 0, 0, 0.0);
-        let mut sq = 0.0;
-        for l in leaves.iter().take(40) {
-            let r = invert_leaf(&l.spectra, &o).unwrap();
-            tot.0 += r.nfev; tot.1 += r.njev; tot.2 += r.iterations; tot.3 += r.solves; tot.4 += r.time_s;
-            sq += (r.value("cab").unwrap() - l.measured.cab.unwrap()).powi(2);
-            if l.id == "an03r0001" { println!("{:?}", r.params.iter().map(|p| (p.value, p.stderr)).collect::<Vec<_>>()); println!("start {:?}", r.start); }
+        o.merit = merit;
+        o.settings.ftol = 1e-13; o.settings.xtol = 1e-13; o.settings.gtol = 1e-13;
+        let refs: Vec<_> = leaves.iter().take(nl).map(|l| invert_leaf(&l.spectra, &o).unwrap()).collect();
+        for (tol, gtol) in [(1e-8, 1e-5), (1e-8, 1e-4)] {
+            o.settings.ftol = tol; o.settings.xtol = tol; o.settings.gtol = gtol;
+            let mut tot = (0, 0, 0, 0, 0.0, 0);
+            let mut worst: f64 = 0.0;
+            for (l, rf) in leaves.iter().take(nl).zip(&refs) {
+                let r = invert_leaf(&l.spectra, &o).unwrap();
+                tot.0 += r.nfev; tot.1 += r.njev; tot.2 += r.iterations; tot.3 += r.solves; tot.4 += r.time_s; tot.5 += r.coarse_solves;
+                for (a, b) in r.params.iter().zip(&rf.params) {
+                    if let Some(se) = b.stderr { worst = worst.max((a.value - b.value).abs() / se); }
+                }
+            }
+            let f = nl as f64;
+            println!("{merit:?} tol {tol} gtol {gtol}: nfev {} njev {} it {} solves {} (coarse {}) time {:.3} ms; worst dev {:.2e} se", tot.0 as f64/f, tot.1 as f64/f, tot.2 as f64/f, tot.3 as f64/f, tot.5 as f64/f, tot.4/f*1e3, worst);
         }
-        println!("tol {tol} gtol {gtol} {merit:?} {start:?}: nfev {} njev {} it {} solves {} time {:.3} ms; cab rmse {:.4}", tot.0 as f64/40.0, tot.1 as f64/40.0, tot.2 as f64/40.0, tot.3 as f64/40.0, tot.4/40.0*1e3, (sq/40.0f64).sqrt());
     }
 }
