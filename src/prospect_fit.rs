@@ -111,9 +111,11 @@ const COARSE_REWEIGHT_RTOL: f64 = 3e-3;
 /// Windows with at least this many bands start with a coarse stage.
 const COARSE_MIN_BANDS: usize = 400;
 /// Bands of the coarse stage (about).
-const COARSE_BANDS: usize = 150;
+const COARSE_BANDS: usize = 100;
 /// LM tolerances of the coarse stage.
 const COARSE_TOL: f64 = 1e-6;
+/// Gradient tolerance of the coarse stage.
+const COARSE_GTOL: f64 = 1e-4;
 /// Windows with at least this many integer-nm bands evaluate residuals through the full
 /// 2101-band fast path (cheaper than per-band evaluation beyond about a third of the table).
 const SPECTRUM_PATH_MIN_BANDS: usize = 700;
@@ -466,6 +468,187 @@ fn jacobian_bands(
     dt: &mut [f64],
 ) {
     let nf = free.len();
+    let inv_n = p[IDX_N].recip();
+    let mut g = [[0.0; 6]; CHUNK];
+    let mut kk = [0.0; CHUNK];
+    for (c, (bc, tc)) in consts.chunks(CHUNK).zip(talf.chunks(CHUNK)).enumerate() {
+        let start = c * CHUNK;
+        grad_chunk(bc, tc, p, &mut kk, &mut g);
+        for (i, b) in bc.iter().enumerate() {
+            let k = start + i;
+            let gi = &g[i];
+            vals[2 * k] = gi[0];
+            vals[2 * k + 1] = gi[1];
+            for (j, &pi) in free.iter().enumerate() {
+                let (dk, dm) = if pi == IDX_N {
+                    (-kk[i] * inv_n, 1.0)
+                } else {
+                    (b.k[pi - 1] * inv_n, 0.0)
+                };
+                dr[k * nf + j] = gi[2] * dk + gi[4] * dm;
+                dt[k * nf + j] = gi[3] * dk + gi[5] * dm;
+            }
+        }
+    }
+}
+
+/// Bands per chunk of [`grad_chunk`].
+const CHUNK: usize = 64;
+/// Below this plate absorptance the pile takes the series form ([`prospect_d::pile`]).
+const PILE_SERIES_BELOW: f64 = 1e-3;
+
+/// [`band_rt_grad`] over a chunk of at most [`CHUNK`] bands (absorption `K` into `kk`),
+/// staged like [`prospect_d::spectrum`]: each stage is a short loop over the chunk, with the
+/// derivatives of the SPEC §9 chain written out (∂/∂τ through the plate, the Stokes pile and
+/// the leaf combination; ∂/∂m through `x = b^{−m}`), so independent bands overlap in the CPU.
+/// The rare cases of the pile (K = 0, t = 0, ε < 1e−3, D = 0, overflow of b) are redone by
+/// [`band_rt_grad`]. Agrees with it to rounding (tested).
+fn grad_chunk(
+    bands: &[Band],
+    talf: &[f64],
+    p: &[f64; 8],
+    kk: &mut [f64; CHUNK],
+    g: &mut [[f64; 6]; CHUNK],
+) {
+    let len = bands.len().min(CHUNK);
+    let m = p[IDX_N] - 1.0;
+    // K, τ and dτ/dK = −2E₂(K).
+    let mut tau = [0.0; CHUNK];
+    let mut dtau = [0.0; CHUNK];
+    for i in 0..len {
+        let k = absorption(&bands[i].k, p);
+        kk[i] = k;
+        if k > 0.0 {
+            let e3 = prospect_d_e3(k);
+            tau[i] = 2.0 * e3;
+            // E₂ = (e^{−K} − 2E₃)/K (A&S 5.1.14); below K = 1e−3 the subtraction would cost
+            // more than 1e−13 relative, so E₂ is evaluated there.
+            dtau[i] = if k >= 1e-3 {
+                -2.0 * ((-k).exp() - 2.0 * e3) / k
+            } else {
+                -2.0 * prospect_d_e2(k)
+            };
+        } else {
+            tau[i] = 1.0;
+            dtau[i] = -2.0;
+        }
+    }
+    // Plate and its τ-derivatives.
+    let mut pl = [[0.0; 10]; CHUNK];
+    for i in 0..len {
+        let b = &bands[i];
+        let (t12, t21, r12, r21) = (b.t12, b.t21, b.r12, b.r21);
+        let ta_ = talf[i];
+        let tu = tau[i];
+        let rt = tu * r21;
+        let d2 = rt + 1.0;
+        let om = 1.0 - rt;
+        let inv = (om * d2).recip();
+        let tau_inv = tu * inv;
+        let ta = ta_ * tau_inv * t21;
+        let ra = -ta_ + 1.0 + rt * ta;
+        let t = tau_inv * (t12 * t21);
+        let r = rt * t + r12;
+        let eps = (-tu + 1.0) * t12 * d2 * inv;
+        let dti = (1.0 + rt * rt) * inv * inv;
+        let dta = ta_ * t21 * dti;
+        let dra = r21 * ta + rt * dta;
+        let dt = t12 * t21 * dti;
+        let dr = r21 * t + rt * dt;
+        let deps = -t12 * t21 / (om * om);
+        pl[i] = [ra, ta, r, t, eps, dra, dta, dr, dt, deps];
+    }
+    // Pile (SPEC form): a − 1, b − 1 with τ-derivatives.
+    let mut ab = [[0.0; 4]; CHUNK];
+    let mut lb = [0.0; CHUNK];
+    let mut bad = [false; CHUNK];
+    for i in 0..len {
+        let [_, _, r, t, eps, _, _, dr, dt, deps] = pl[i];
+        let (s1, s2, s3) = (r + t + 1.0, r - t + 1.0, t - r + 1.0);
+        let (ds1, ds2, ds3) = (dr + dt, dr - dt, dt - dr);
+        let q = s1 * s2 * s3;
+        let d2 = q * eps;
+        let dd2 = (ds1 * s2 * s3 + s1 * ds2 * s3 + s1 * s2 * ds3) * eps + q * deps;
+        let d = if d2 > 0.0 { d2.sqrt() } else { 0.0 };
+        let dd = 0.5 * dd2 / d;
+        let w = (r * t * 4.0).recip();
+        let am1 = (eps * s3 + d) * (t * 2.0) * w;
+        let bm1 = (eps * s2 + d) * (r * 2.0) * w;
+        let dam1 = (deps * s3 + eps * ds3 + dd - 2.0 * am1 * dr) * (t * 2.0) * w;
+        let dbm1 = (deps * s2 + eps * ds2 + dd - 2.0 * bm1 * dt) * (r * 2.0) * w;
+        ab[i] = [am1, bm1, dam1, dbm1];
+        bad[i] = kk[i] == 0.0 || t == 0.0 || eps < PILE_SERIES_BELOW || d2 <= 0.0;
+        lb[i] = (bm1 + 1.0).ln();
+    }
+    let mut xs = [0.0; CHUNK];
+    for i in 0..len {
+        xs[i] = (-(m * lb[i])).exp();
+    }
+    // Fraction, leaf combination, derivatives.
+    for i in 0..len {
+        let [ra, ta, r, t, _, dra, dta, dr, dt, _] = pl[i];
+        let [am1, bm1, dam1, dbm1] = ab[i];
+        let x = xs[i];
+        let bb = bm1 + 1.0;
+        if bad[i] || !bb.is_finite() || !x.is_finite() {
+            g[i] = band_rt_grad(&bands[i], talf[i], kk[i], m);
+            continue;
+        }
+        let dx = -m * x * dbm1 / bb;
+        let xm = -lb[i] * x;
+        let a = am1 + 1.0;
+        let omx = 1.0 - x;
+        let nr = a * omx * (x + 1.0);
+        let nt = x * am1 * (a + 1.0);
+        let den = (am1 + omx) * (a + x);
+        let dnr = dam1 * omx * (x + 1.0) - 2.0 * a * x * dx;
+        let dnt = dx * am1 * (a + 1.0) + x * dam1 * (a + 1.0) + x * am1 * dam1;
+        let dden = (dam1 - dx) * (a + x) + (am1 + omx) * (dam1 + dx);
+        let nr_m = -2.0 * a * x * xm;
+        let nt_m = xm * am1 * (a + 1.0);
+        let den_m = -2.0 * x * xm;
+        let q = den - r * nr;
+        let inv = q.recip();
+        let tnr = ta * t * nr;
+        let tnt = ta * nt;
+        let refl = ra + tnr * inv;
+        let trans = tnt * inv;
+        let dq = dden - dr * nr - r * dnr;
+        let d_refl = dra + inv * ((dta * t * nr + ta * dt * nr + ta * t * dnr) - tnr * inv * dq);
+        let d_trans = inv * ((dta * nt + ta * dnt) - tnt * inv * dq);
+        let q_m = den_m - r * nr_m;
+        let refl_m = inv * (ta * t * nr_m - tnr * inv * q_m);
+        let trans_m = inv * (ta * nt_m - tnt * inv * q_m);
+        let dk = dtau[i];
+        g[i] = [refl, trans, d_refl * dk, d_trans * dk, refl_m, trans_m];
+    }
+}
+
+/// `E₃(K)` as [`prospect_d::layer_transmission`] takes it.
+#[inline]
+fn prospect_d_e3(k: f64) -> f64 {
+    crate::models::special::expint::e3_fast(k)
+}
+
+/// `E₂(K)`, for `dτ/dK = −2E₂(K)`.
+#[inline]
+fn prospect_d_e2(k: f64) -> f64 {
+    crate::models::special::expint::expn_fast(2, k)
+}
+
+/// [`jacobian_bands`] band by band through [`band_rt_grad`] (the reference for the staged
+/// chain in tests).
+#[cfg(test)]
+fn jacobian_bands_dual(
+    consts: &[Band],
+    talf: &[f64],
+    p: &[f64; 8],
+    free: &[usize],
+    vals: &mut [f64],
+    dr: &mut [f64],
+    dt: &mut [f64],
+) {
+    let nf = free.len();
     let m = p[IDX_N] - 1.0;
     let inv_n = p[IDX_N].recip();
     for (k, (b, &ta)) in consts.iter().zip(talf).enumerate() {
@@ -552,9 +735,40 @@ struct Bands {
     r_obs: Vec<(usize, f64)>,
     /// `(band position, measured T)`.
     t_obs: Vec<(usize, f64)>,
+    /// Per band: `(residual row, measured R)` when R is measured there.
+    r_row: Vec<Option<(usize, f64)>>,
+    /// Per band: `(residual row, measured T)` (rows after the R rows).
+    t_row: Vec<Option<(usize, f64)>>,
 }
 
 impl Bands {
+    fn new(
+        consts: Vec<Band>,
+        rows: Option<Vec<usize>>,
+        talf: Vec<f64>,
+        r_obs: Vec<(usize, f64)>,
+        t_obs: Vec<(usize, f64)>,
+    ) -> Bands {
+        let nb = consts.len();
+        let mut r_row = vec![None; nb];
+        let mut t_row = vec![None; nb];
+        for (row, &(k, y)) in r_obs.iter().enumerate() {
+            r_row[k] = Some((row, y));
+        }
+        for (q, &(k, y)) in t_obs.iter().enumerate() {
+            t_row[k] = Some((r_obs.len() + q, y));
+        }
+        Bands {
+            consts,
+            rows,
+            talf,
+            r_obs,
+            t_obs,
+            r_row,
+            t_row,
+        }
+    }
+
     fn len(&self) -> usize {
         self.consts.len()
     }
@@ -569,13 +783,13 @@ impl Bands {
                 .map(|&(i, v)| (i / k, v))
                 .collect()
         };
-        Bands {
-            consts: self.consts.iter().step_by(k).copied().collect(),
-            rows: None,
-            talf: self.talf.iter().step_by(k).copied().collect(),
-            r_obs: sub(&self.r_obs),
-            t_obs: sub(&self.t_obs),
-        }
+        Bands::new(
+            self.consts.iter().step_by(k).copied().collect(),
+            None,
+            self.talf.iter().step_by(k).copied().collect(),
+            sub(&self.r_obs),
+            sub(&self.t_obs),
+        )
     }
 
     /// Model R and T at every band for the full parameter vector `p`.
@@ -651,31 +865,34 @@ impl LeastSquaresProblem for LeafProblem<'_> {
     fn jacobian(&self, x: &[f64], res: &mut [f64], jac: &mut [f64]) -> Result<(), EvalError> {
         let p = self.full(x);
         let nf = self.free.len();
-        let nb = self.bands.len();
-        let mut vals = vec![0.0; 2 * nb];
-        let mut dr = vec![0.0; nf * nb];
-        let mut dt = vec![0.0; nf * nb];
-        jacobian_bands(
-            &self.bands.consts,
-            &self.bands.talf,
-            &p,
-            self.free,
-            &mut vals,
-            &mut dr,
-            &mut dt,
-        );
-        let nr = self.bands.r_obs.len();
-        for (row, &(k, y)) in self.bands.r_obs.iter().enumerate() {
-            res[row] = self.w[0] * (vals[2 * k] - y);
-            for j in 0..nf {
-                jac[row * nf + j] = self.w[0] * dr[k * nf + j];
+        let inv_n = p[IDX_N].recip();
+        let b = self.bands;
+        let mut g = [[0.0; 6]; CHUNK];
+        let mut kk = [0.0; CHUNK];
+        // Band k's R residual is row r_row[k], its T residual row t_row[k] (if measured).
+        let mut write = |row: usize, val: f64, y: f64, w: f64, dval: [f64; 2], bk: &Band, kb: f64| {
+            res[row] = w * (val - y);
+            let jr = &mut jac[row * nf..(row + 1) * nf];
+            for (o, &pi) in jr.iter_mut().zip(self.free) {
+                let d = if pi == IDX_N {
+                    dval[0] * (-kb * inv_n) + dval[1]
+                } else {
+                    dval[0] * (bk.k[pi - 1] * inv_n)
+                };
+                *o = w * d;
             }
-        }
-        for (q, &(k, y)) in self.bands.t_obs.iter().enumerate() {
-            let row = nr + q;
-            res[row] = self.w[1] * (vals[2 * k + 1] - y);
-            for j in 0..nf {
-                jac[row * nf + j] = self.w[1] * dt[k * nf + j];
+        };
+        for (c, (bc, tc)) in b.consts.chunks(CHUNK).zip(b.talf.chunks(CHUNK)).enumerate() {
+            grad_chunk(bc, tc, &p, &mut kk, &mut g);
+            for (i, bk) in bc.iter().enumerate() {
+                let k = c * CHUNK + i;
+                let gi = g[i];
+                if let Some((row, y)) = b.r_row[k] {
+                    write(row, gi[0], y, self.w[0], [gi[2], gi[4]], bk, kk[i]);
+                }
+                if let Some((row, y)) = b.t_row[k] {
+                    write(row, gi[1], y, self.w[1], [gi[3], gi[5]], bk, kk[i]);
+                }
             }
         }
         Ok(())
@@ -758,7 +975,9 @@ fn build_bands(
             .copied()
             .filter(|(w, _)| *w >= lo && *w <= hi)
             .collect();
-        v.sort_by(|a, b| a.0.total_cmp(&b.0));
+        if !v.is_sorted_by(|a, b| a.0 <= b.0) {
+            v.sort_by(|a, b| a.0.total_cmp(&b.0));
+        }
         v
     };
     let r = inside(&spectra.reflectance);
@@ -780,7 +999,7 @@ fn build_bands(
         });
     }
     let mut wl: Vec<f64> = r.iter().chain(&t).map(|p| p.0).collect();
-    wl.sort_by(f64::total_cmp);
+    wl.sort_unstable_by(f64::total_cmp);
     wl.dedup();
     let consts = wl
         .iter()
@@ -798,13 +1017,13 @@ fn build_bands(
         .iter()
         .map(|b| top_transmittance(b, alpha_deg))
         .collect();
-    Ok(Bands {
+    Ok(Bands::new(
         consts,
         rows,
         talf,
-        r_obs: r.iter().map(|&(w, v)| (pos(w), v)).collect(),
-        t_obs: t.iter().map(|&(w, v)| (pos(w), v)).collect(),
-    })
+        r.iter().map(|&(w, v)| (pos(w), v)).collect(),
+        t.iter().map(|&(w, v)| (pos(w), v)).collect(),
+    ))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -943,7 +1162,7 @@ pub fn invert_leaf(
         let settings = LmSettings {
             ftol: COARSE_TOL,
             xtol: COARSE_TOL,
-            gtol: COARSE_TOL,
+            gtol: COARSE_GTOL,
             ..opts.settings.clone()
         };
         let st = Stage {
@@ -1105,7 +1324,6 @@ impl Stage<'_> {
             tally.njev += report.njev;
             tally.iterations += report.iterations;
             tally.all_ok &= report.termination.is_success();
-            if std::env::var_os("PF_DEBUG").is_some() { eprintln!("bands {} nfev {} njev {} it {} {:?} x {:?} e {:?}", self.bands.len(), report.nfev, report.njev, report.iterations, report.termination, report.x, e); }
             x.clone_from(&report.x);
             if self.merit != Merit::RmseSum || !both || !report.termination.is_success() {
                 return Ok((report, w));

@@ -1,29 +1,316 @@
+//! Tests of the PROSPECT-D inversion: the one-pass Jacobian against finite differences and
+//! the dual-number pass, recovery of simulated leaves within their standard errors, bad input,
+//! and a few ANGERS leaves (`../shared`, which CI has).
+
 use super::*;
+use rand::{rngs::StdRng, Rng, SeedableRng};
+use rand_distr::StandardNormal;
+
+fn angers_dir() -> std::path::PathBuf {
+    std::path::PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/prospect/datasets/angers"
+    ))
+}
+
+/// Simulated leaf: the model at integer wavelengths `lo..=hi` plus seeded Gaussian noise.
+fn simulate(p: &ProspectParams, lo: usize, hi: usize, sigma: f64, seed: u64) -> LeafSpectra {
+    let (mut r, mut t) = (vec![0.0; N_BANDS], vec![0.0; N_BANDS]);
+    prospect_d::spectrum(p, &mut r, &mut t).expect("valid truth");
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut noisy = |v: f64| v + sigma * rng.sample::<f64, _>(StandardNormal);
+    let mut s = LeafSpectra::default();
+    for wl in lo..=hi {
+        let i = wl - 400;
+        s.reflectance.push((wl as f64, noisy(r[i])));
+        s.transmittance.push((wl as f64, noisy(t[i])));
+    }
+    s
+}
 
 #[test]
-#[ignore]
-fn explore() {
-    let dir = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/prospect/datasets/angers"));
-    let leaves = angers::load(dir).unwrap();
-    let nl = 40;
-    for merit in [Merit::LeastSquares, Merit::RmseSum] {
-        let mut o = InvertOptions::default();
-        o.merit = merit;
-        o.settings.ftol = 1e-13; o.settings.xtol = 1e-13; o.settings.gtol = 1e-13;
-        let refs: Vec<_> = leaves.iter().take(nl).map(|l| invert_leaf(&l.spectra, &o).unwrap()).collect();
-        for (tol, gtol) in [(1e-8, 1e-5), (1e-8, 1e-4)] {
-            o.settings.ftol = tol; o.settings.xtol = tol; o.settings.gtol = gtol;
-            let mut tot = (0, 0, 0, 0, 0.0, 0);
-            let mut worst: f64 = 0.0;
-            for (l, rf) in leaves.iter().take(nl).zip(&refs) {
-                let r = invert_leaf(&l.spectra, &o).unwrap();
-                tot.0 += r.nfev; tot.1 += r.njev; tot.2 += r.iterations; tot.3 += r.solves; tot.4 += r.time_s; tot.5 += r.coarse_solves;
-                for (a, b) in r.params.iter().zip(&rf.params) {
-                    if let Some(se) = b.stderr { worst = worst.max((a.value - b.value).abs() / se); }
-                }
-            }
-            let f = nl as f64;
-            println!("{merit:?} tol {tol} gtol {gtol}: nfev {} njev {} it {} solves {} (coarse {}) time {:.3} ms; worst dev {:.2e} se", tot.0 as f64/f, tot.1 as f64/f, tot.2 as f64/f, tot.3 as f64/f, tot.5 as f64/f, tot.4/f*1e3, worst);
+fn jacobian_staged_matches_dual_pass() {
+    let wl: Vec<f64> = prospect_d::wavelengths().to_vec();
+    let consts: Vec<Band> = wl.iter().map(|&w| band(w).unwrap()).collect();
+    let talf: Vec<f64> = consts.iter().map(|b| b.talf40).collect();
+    let free = [0, 1, 2, 3, 4, 5, 6];
+    let mut worst: f64 = 0.0;
+    for p in [
+        [1.5, 40.0, 10.0, 0.1, 0.0, 0.01, 0.01, 40.0],
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 40.0],
+        [2.7, 150.0, 30.0, 20.0, 1.0, 0.05, 0.03, 40.0],
+        [1.2, 5.0, 1.0, 0.0, 0.0, 0.002, 0.001, 40.0],
+        [4.0, 200.0, 50.0, 50.0, 5.0, 0.1, 0.1, 40.0],
+    ] {
+        let nb = consts.len();
+        let (mut v1, mut r1, mut t1) = (vec![0.0; 2 * nb], vec![0.0; 7 * nb], vec![0.0; 7 * nb]);
+        let (mut v2, mut r2, mut t2) = (v1.clone(), r1.clone(), t1.clone());
+        jacobian_bands(&consts, &talf, &p, &free, &mut v1, &mut r1, &mut t1);
+        jacobian_bands_dual(&consts, &talf, &p, &free, &mut v2, &mut r2, &mut t2);
+        for (a, b) in v1.iter().zip(&v2).chain(r1.iter().zip(&r2)).chain(t1.iter().zip(&t2)) {
+            assert!(a.is_finite(), "non-finite at {p:?}");
+            worst = worst.max((a - b).abs() / b.abs().max(1e-3));
         }
     }
+    println!("staged vs dual: worst relative deviation {worst:e}");
+    assert!(worst < 1e-11, "staged vs dual: worst relative deviation {worst:e}");
 }
+
+#[test]
+fn jacobian_matches_central_differences() {
+    // Seeded LCG points inside the ranges, every 7th band (all regimes of K).
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut u = || {
+        state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let wl: Vec<f64> = (400..=2500).step_by(7).map(|w| w as f64).collect();
+    let free = FreeSet([true, true, true, true, true, true, true]);
+    let mut worst: f64 = 0.0;
+    for _ in 0..6 {
+        let p = ProspectParams {
+            n: 1.05 + 2.5 * u(),
+            cab: 1.0 + 100.0 * u(),
+            car: 0.5 + 20.0 * u(),
+            anth: 5.0 * u() + 0.01,
+            cbrown: 0.5 * u() + 0.01,
+            cw: 0.002 + 0.04 * u(),
+            cm: 0.001 + 0.02 * u(),
+            alpha_deg: 40.0,
+        };
+        let j = rt_jacobian(&p, &free, &wl).unwrap();
+        let base = p.to_array();
+        for (col, &pi) in free.indices().iter().enumerate() {
+            let h = 1e-6 * base[pi].abs().max(1e-3);
+            let eval = |sign: f64| {
+                let mut q = base;
+                q[pi] += sign * h;
+                let pp = ProspectParams::from_slice(&q).unwrap();
+                wl.iter()
+                    .map(|&w| leaf_rt(&band(w).unwrap(), &pp.to_array()))
+                    .collect::<Vec<_>>()
+            };
+            let (up, dn) = (eval(1.0), eval(-1.0));
+            // Per column: the largest deviation relative to the column's largest entry.
+            let (mut dev, mut big) = (0.0f64, 0.0f64);
+            for (k, (a, b)) in up.iter().zip(&dn).enumerate() {
+                let fr = (a.0 - b.0) / (2.0 * h);
+                let ft = (a.1 - b.1) / (2.0 * h);
+                dev = dev.max((j.dr[k * 7 + col] - fr).abs()).max((j.dt[k * 7 + col] - ft).abs());
+                big = big.max(fr.abs()).max(ft.abs());
+            }
+            worst = worst.max(dev / big);
+        }
+    }
+    println!("Jacobian vs central differences: worst column-relative deviation {worst:e}");
+    assert!(worst < 1e-6, "Jacobian vs central differences: worst {worst:e}");
+}
+
+#[test]
+fn inversion_recovers_simulated_leaf_within_stderr() {
+    // Three leaves × four noise seeds, white noise σ = 0.002 on R and T, sum-of-squares merit
+    // (the maximum-likelihood estimate for this noise). Each free parameter within 4 standard
+    // errors of the truth (a miss has probability ~6e−5 per parameter if the errors are right),
+    // and the standardized errors have an RMS near 1 (so the errors are not inflated either).
+    let truths = [
+        ProspectParams { n: 1.4, cab: 35.0, car: 8.0, anth: 1.0, cbrown: 0.0, cw: 0.012, cm: 0.006, alpha_deg: 40.0 },
+        ProspectParams { n: 1.9, cab: 70.0, car: 15.0, anth: 0.3, cbrown: 0.0, cw: 0.02, cm: 0.01, alpha_deg: 40.0 },
+        ProspectParams { n: 1.15, cab: 10.0, car: 3.0, anth: 2.0, cbrown: 0.0, cw: 0.006, cm: 0.003, alpha_deg: 40.0 },
+    ];
+    let mut z2 = Vec::new();
+    for (k, truth) in truths.iter().enumerate() {
+        for seed in 0..4u64 {
+            let s = simulate(truth, 400, 2450, 0.002, 100 * k as u64 + seed);
+            let opts = InvertOptions { merit: Merit::LeastSquares, ..InvertOptions::default() };
+            let r = invert_leaf(&s, &opts).unwrap();
+            assert!(r.converged, "{:?}", r.termination);
+            let t = truth.to_array();
+            for (i, fp) in r.params.iter().enumerate().filter(|(_, p)| p.free) {
+                let se = fp.stderr.unwrap_or_else(|| panic!("{}: no stderr ({:?})", fp.name, fp.stderr_missing));
+                let z = (fp.value - t[i]) / se;
+                assert!(z.abs() < 4.0, "leaf {k} seed {seed}: {} = {} ± {se}, truth {}", fp.name, fp.value, t[i]);
+                z2.push(z * z);
+            }
+            let rmse = r.rmse_r.unwrap();
+            assert!((rmse / 0.002 - 1.0).abs() < 0.1, "RMSE(R) {rmse} vs noise 0.002");
+        }
+    }
+    let rms = (z2.iter().sum::<f64>() / z2.len() as f64).sqrt();
+    assert!((0.6..1.5).contains(&rms), "RMS of standardized errors {rms}");
+}
+
+#[test]
+fn inversion_on_window_frees_the_convention_set_and_recovers() {
+    let truth = ProspectParams { n: 1.6, cab: 45.0, car: 9.0, anth: 0.0, cbrown: 0.0, cw: 0.01, cm: 0.01, alpha_deg: 40.0 };
+    let s = simulate(&truth, 400, 2450, 0.0005, 7);
+    let r = invert_leaf(&s, &InvertOptions::window(700.0, 720.0)).unwrap();
+    assert_eq!(r.n_reflectance, 21);
+    let free: Vec<&str> = r.params.iter().filter(|p| p.free).map(|p| p.name).collect();
+    assert_eq!(free, ["n", "cab", "car", "anth"]);
+    assert_eq!(r.value("cw"), Some(0.01));
+    let cab = r.param("cab").unwrap();
+    assert!((cab.value - 45.0).abs() < 4.0 * cab.stderr.unwrap(), "{cab:?}");
+    let r = invert_leaf(&s, &InvertOptions::window(1700.0, 2400.0)).unwrap();
+    let free: Vec<&str> = r.params.iter().filter(|p| p.free).map(|p| p.name).collect();
+    assert_eq!(free, ["n", "cw", "cm"]);
+    assert_eq!(r.value("cab"), Some(0.0));
+    for name in ["cw", "cm"] {
+        let p = r.param(name).unwrap();
+        assert!((p.value - 0.01).abs() < 4.0 * p.stderr.unwrap(), "{p:?}");
+    }
+}
+
+#[test]
+fn rmse_sum_merit_is_stationary() {
+    // At the reported optimum, the merit RMSE_R + RMSE_T does not decrease along any
+    // parameter (central differences, relative step 1e-4 of each value).
+    let truth = ProspectParams { n: 1.5, cab: 30.0, car: 7.0, anth: 0.5, cbrown: 0.0, cw: 0.011, cm: 0.005, alpha_deg: 40.0 };
+    let mut s = simulate(&truth, 400, 2450, 0.003, 11);
+    // Unequal misfit of R and T, so the RMSE-sum optimum differs from the least-squares one.
+    for v in s.transmittance.iter_mut() {
+        v.1 *= 0.97;
+    }
+    let r = invert_leaf(&s, &InvertOptions::default()).unwrap();
+    let ls = invert_leaf(&s, &InvertOptions { merit: Merit::LeastSquares, ..InvertOptions::default() }).unwrap();
+    assert!(r.merit <= ls.merit, "{} vs {}", r.merit, ls.merit);
+    let merit_at = |q: &[f64; 8]| {
+        let pp = ProspectParams::from_slice(q).unwrap();
+        let ms = |l: &[(f64, f64)], pick: fn((f64, f64)) -> f64| {
+            (l.iter().map(|&(w, y)| (pick(leaf_rt(&band(w).unwrap(), &pp.to_array())) - y).powi(2)).sum::<f64>()
+                / l.len() as f64)
+                .sqrt()
+        };
+        ms(&s.reflectance, |x| x.0) + ms(&s.transmittance, |x| x.1)
+    };
+    let base: [f64; 8] = r.values().to_array();
+    let f0 = merit_at(&base);
+    for (i, p) in r.params.iter().enumerate().filter(|(_, p)| p.free && p.stderr.is_some()) {
+        let h = 1e-4 * base[i].abs();
+        let mut up = base;
+        up[i] += h;
+        let mut dn = base;
+        dn[i] -= h;
+        let slope = (merit_at(&up) - merit_at(&dn)) / (2.0 * h);
+        // Relative to the merit's change over one standard error.
+        let rel = slope.abs() * p.stderr.unwrap() / f0;
+        assert!(rel < 1e-3, "{}: merit slope {slope:e} (relative {rel:e})", p.name);
+    }
+}
+
+#[test]
+fn bad_input_is_refused_with_clear_errors() {
+    let good = simulate(&ProspectParams::default(), 600, 900, 0.0, 1);
+    let o = InvertOptions::default();
+    let mut s = good.clone();
+    s.reflectance[3].1 = f64::NAN;
+    let e = invert_leaf(&s, &o).unwrap_err().to_string();
+    assert!(e.contains("reflectance at 603 nm") && e.contains("finite"), "{e}");
+    let mut s = good.clone();
+    s.transmittance[0].1 = 45.0;
+    let e = invert_leaf(&s, &o).unwrap_err().to_string();
+    assert!(e.contains("percent"), "{e}");
+    let mut s = good.clone();
+    s.reflectance.push((3000.0, 0.3));
+    let e = invert_leaf(&s, &o).unwrap_err().to_string();
+    assert!(e.contains("3000") && e.contains("400–2500"), "{e}");
+    let mut s = good.clone();
+    s.reflectance.push((650.0, 0.3));
+    let e = invert_leaf(&s, &o).unwrap_err().to_string();
+    assert!(e.contains("given twice"), "{e}");
+    let e = invert_leaf(&good, &InvertOptions::window(1700.0, 2400.0)).unwrap_err().to_string();
+    assert!(e.contains("no measured band") && e.contains("600–900 nm"), "{e}");
+    let e = invert_leaf(&good, &InvertOptions::window(900.0, 700.0)).unwrap_err().to_string();
+    assert!(e.contains("LO ≤ HI"), "{e}");
+    let bad_values = InvertOptions { values: Some(ProspectParams { cw: 12.0, ..ProspectParams::default() }), ..o.clone() };
+    let e = invert_leaf(&good, &bad_values).unwrap_err().to_string();
+    assert!(e.contains("cw") && e.contains("g cm⁻²"), "{e}");
+    assert!(FreeSet::from_names(&["cab", "alpha_deg"]).is_err());
+    assert!(FreeSet::from_names::<&str>(&[]).is_err());
+    assert_eq!(FreeSet::from_names(&["n", "cm"]).unwrap().names(), ["n", "cm"]);
+    let e = invert_leaf(&LeafSpectra::default(), &o).unwrap_err().to_string();
+    assert!(e.contains("no bands at all"), "{e}");
+}
+
+#[test]
+fn angers_loader_reads_the_shared_copy() {
+    let leaves = angers::load(&angers_dir()).expect("the ANGERS folder in ../shared (CI has it)");
+    assert_eq!(leaves.len(), 276);
+    let l = &leaves[0];
+    assert_eq!(l.id, "an03r0001");
+    assert_eq!(l.measured.cab, Some(12.54));
+    assert_eq!(l.measured.lma_g_cm2, Some(0.0055));
+    assert_eq!(l.spectra.reflectance.len() + l.dropped_r, 2051);
+    assert_eq!(l.spectra.reflectance[0], (400.0, l.spectra.reflectance[0].1));
+    // PROVENANCE: an03r0045 has empty transmittance cells; they are dropped, not read as 0.
+    let l45 = leaves.iter().find(|l| l.id == "an03r0045").unwrap();
+    assert!(l45.dropped_t > 0);
+    assert!(l45.spectra.transmittance.iter().all(|(_, v)| *v != 0.0));
+}
+
+#[test]
+fn angers_leaves_invert_near_their_measured_contents() {
+    // Five leaves, full range: converged, and Cab within 25 % + 5 µg cm⁻² of the measured
+    // value, N within 0.1 of the database's own inversion (N_reported).
+    let leaves = angers::load(&angers_dir()).expect("ANGERS in ../shared");
+    for l in leaves.iter().step_by(55) {
+        let r = invert_leaf(&l.spectra, &InvertOptions::default()).unwrap();
+        assert!(r.converged, "{}: {:?}", l.id, r.termination);
+        let cab = r.value("cab").unwrap();
+        let m = l.measured.cab.unwrap();
+        assert!((cab - m).abs() < 0.25 * m + 5.0, "{}: Cab {cab} vs measured {m}", l.id);
+        let n = r.value("n").unwrap();
+        let nr = l.measured.n_reported.unwrap();
+        assert!((n - nr).abs() < 0.1, "{}: N {n} vs reported {nr}", l.id);
+        assert!(r.rmse_r.unwrap() < 0.03 && r.rmse_t.unwrap() < 0.03, "{}: {r:?}", l.id);
+    }
+}
+
+#[test]
+fn angers_loader_errors_name_file_and_line() {
+    let dir = std::env::temp_dir().join(format!("cuticle-angers-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bio = "leaf_id,species,N_reported,Cab_ug_cm2,Car_ug_cm2,EWT_g_cm2,LMA_g_cm2\na,x,1.5,40,10,0.01,0.005\n";
+    std::fs::write(dir.join("biochemistry.csv"), bio).unwrap();
+    std::fs::write(dir.join("reflectance.csv"), "wavelength_nm,a\n400,0.05\n401,abc\n").unwrap();
+    std::fs::write(dir.join("transmittance.csv"), "wavelength_nm,a\n400,0.05\n401,0.06\n").unwrap();
+    let e = angers::load(&dir).unwrap_err().to_string();
+    assert!(e.contains("reflectance.csv:3") && e.contains("`abc`"), "{e}");
+    std::fs::write(dir.join("reflectance.csv"), "wavelength_nm,a\n400,0.05\n401\n").unwrap();
+    let e = angers::load(&dir).unwrap_err().to_string();
+    assert!(e.contains("reflectance.csv:3") && e.contains("fields"), "{e}");
+    std::fs::write(dir.join("reflectance.csv"), "wavelength_nm,b\n400,0.05\n").unwrap();
+    let e = angers::load(&dir).unwrap_err().to_string();
+    assert!(e.contains("biochemistry.csv:2") && e.contains("`a` has no column"), "{e}");
+    std::fs::write(dir.join("biochemistry.csv"), "leaf_id,species\n").unwrap();
+    let e = angers::load(&dir).unwrap_err().to_string();
+    assert!(e.contains("missing column `N_reported`"), "{e}");
+    let e = angers::load(&dir.join("nope")).unwrap_err().to_string();
+    assert!(e.contains("--data DIR"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn study_summary_judges_bars() {
+    let q = angers::Quantity::Cab;
+    let s = angers::accuracy(q, "full", &[(10.0, 12.0), (20.0, 18.0), (30.0, 30.0)], Some(1.5));
+    assert_eq!(s.n, 3);
+    assert!((s.rmse - (8.0f64 / 3.0).sqrt()).abs() < 1e-12);
+    assert!(s.bias.abs() < 1e-12);
+    assert_eq!(s.met, Some(false));
+    let s = angers::accuracy(q, "full", &[(10.0, 10.5)], Some(1.0));
+    assert_eq!(s.met, Some(true));
+    let c = angers::window_config(700.0, 720.0);
+    assert_eq!(c.targets[0], (q, Some(5.13)));
+    assert!(c.targets[1..].iter().all(|t| t.1.is_none()));
+    let c = angers::window_config(400.0, 2500.0);
+    assert_eq!(c.targets.len(), 4);
+    let c = angers::window_config(600.0, 650.0);
+    assert!(c.targets.iter().all(|t| t.1.is_none()));
+}
+
+const _: () = {
+    const fn send_sync<T: Send + Sync>() {}
+    send_sync::<InversionReport>();
+    send_sync::<InvertOptions>();
+    send_sync::<LeafSpectra>();
+};
