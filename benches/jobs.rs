@@ -13,12 +13,14 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 fn angers_dir() -> PathBuf {
-    std::env::var_os("CUTICLE_ANGERS").map(PathBuf::from).unwrap_or_else(|| {
-        PathBuf::from(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../shared/data/prospect/datasets/angers"
-        ))
-    })
+    std::env::var_os("CUTICLE_ANGERS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../shared/data/prospect/datasets/angers"
+            ))
+        })
 }
 
 fn jobs(c: &mut Criterion) {
@@ -27,7 +29,10 @@ fn jobs(c: &mut Criterion) {
     let mut g = c.benchmark_group("prospect_inversion");
     g.measurement_time(Duration::from_secs(8));
     let p = ProspectParams::default();
-    let (mut r, mut t) = (vec![0.0; prospect_d::N_BANDS], vec![0.0; prospect_d::N_BANDS]);
+    let (mut r, mut t) = (
+        vec![0.0; prospect_d::N_BANDS],
+        vec![0.0; prospect_d::N_BANDS],
+    );
     g.bench_function("spectrum/2101", |b| {
         b.iter(|| prospect_d::spectrum(black_box(&p), &mut r, &mut t).expect("valid"))
     });
@@ -45,7 +50,11 @@ fn jobs(c: &mut Criterion) {
         b.iter(|| {
             leaves
                 .par_iter()
-                .map(|l| invert_leaf(&l.spectra, &opts).map(|r| r.merit).unwrap_or(f64::NAN))
+                .map(|l| {
+                    invert_leaf(&l.spectra, &opts)
+                        .map(|r| r.merit)
+                        .unwrap_or(f64::NAN)
+                })
                 .sum::<f64>()
         })
     });

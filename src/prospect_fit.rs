@@ -709,7 +709,15 @@ pub fn rt_jacobian(
     let mut vals = vec![0.0; 2 * nb];
     let mut dr = vec![0.0; nb * nf];
     let mut dt = vec![0.0; nb * nf];
-    jacobian_bands(&consts, &talf, &p.to_array(), &idx, &mut vals, &mut dr, &mut dt);
+    jacobian_bands(
+        &consts,
+        &talf,
+        &p.to_array(),
+        &idx,
+        &mut vals,
+        &mut dr,
+        &mut dt,
+    );
     Ok(RtJacobian {
         free: free.names(),
         r: vals.iter().step_by(2).copied().collect(),
@@ -870,18 +878,19 @@ impl LeastSquaresProblem for LeafProblem<'_> {
         let mut g = [[0.0; 6]; CHUNK];
         let mut kk = [0.0; CHUNK];
         // Band k's R residual is row r_row[k], its T residual row t_row[k] (if measured).
-        let mut write = |row: usize, val: f64, y: f64, w: f64, dval: [f64; 2], bk: &Band, kb: f64| {
-            res[row] = w * (val - y);
-            let jr = &mut jac[row * nf..(row + 1) * nf];
-            for (o, &pi) in jr.iter_mut().zip(self.free) {
-                let d = if pi == IDX_N {
-                    dval[0] * (-kb * inv_n) + dval[1]
-                } else {
-                    dval[0] * (bk.k[pi - 1] * inv_n)
-                };
-                *o = w * d;
-            }
-        };
+        let mut write =
+            |row: usize, val: f64, y: f64, w: f64, dval: [f64; 2], bk: &Band, kb: f64| {
+                res[row] = w * (val - y);
+                let jr = &mut jac[row * nf..(row + 1) * nf];
+                for (o, &pi) in jr.iter_mut().zip(self.free) {
+                    let d = if pi == IDX_N {
+                        dval[0] * (-kb * inv_n) + dval[1]
+                    } else {
+                        dval[0] * (bk.k[pi - 1] * inv_n)
+                    };
+                    *o = w * d;
+                }
+            };
         for (c, (bc, tc)) in b.consts.chunks(CHUNK).zip(b.talf.chunks(CHUNK)).enumerate() {
             grad_chunk(bc, tc, &p, &mut kk, &mut g);
             for (i, bk) in bc.iter().enumerate() {
@@ -1058,11 +1067,15 @@ fn linear_start(bands: &Bands, p0: &[f64; 8], free: &[usize]) -> Option<[f64; 8]
         for _ in 0..20 {
             let g = band_rt_grad(b, talf, kk, m);
             let (f, df) = (g[1] - y, g[3]);
-            if !(df < 0.0) {
+            if df >= 0.0 || df.is_nan() {
                 break;
             }
             let next = kk - f / df;
-            let next = if next <= 0.0 { kk * 0.5 } else { next.min(kk * 4.0) };
+            let next = if next <= 0.0 {
+                kk * 0.5
+            } else {
+                next.min(kk * 4.0)
+            };
             if (next - kk).abs() <= 1e-10 * kk {
                 kk = next;
                 ok = true;
@@ -1074,9 +1087,9 @@ fn linear_start(bands: &Bands, p0: &[f64; 8], free: &[usize]) -> Option<[f64; 8]
             continue;
         }
         let mut held = 0.0;
-        for c in IDX_CAB..=IDX_CM {
+        for (c, &kc) in (IDX_CAB..=IDX_CM).zip(&b.k) {
             if !free.contains(&c) {
-                held += p0[c] * b.k[c - 1];
+                held += p0[c] * kc;
             }
         }
         // Rows scaled by 1/(N K) so that every band counts about equally (relative error).
@@ -1206,9 +1219,9 @@ pub fn invert_leaf(
             None => (None, Some("fixed")),
             Some(pe) => (
                 pe.stderr,
-                pe.missing.map(|m| missing_text(m, pe.bound)).or_else(|| {
-                    pe.stderr.is_none().then_some("not computed")
-                }),
+                pe.missing
+                    .map(|m| missing_text(m, pe.bound))
+                    .or_else(|| pe.stderr.is_none().then_some("not computed")),
             ),
         };
         params.push(FittedParam {
@@ -1297,7 +1310,10 @@ impl Stage<'_> {
                 1.0 / (n as f64 * ei / g).sqrt()
             }
         };
-        [w(self.bands.r_obs.len(), e[0]), w(self.bands.t_obs.len(), e[1])]
+        [
+            w(self.bands.r_obs.len(), e[0]),
+            w(self.bands.t_obs.len(), e[1]),
+        ]
     }
 
     /// Solve from `x` with the weights of `e`; for [`Merit::RmseSum`] re-solve with the RMSEs

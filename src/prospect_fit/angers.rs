@@ -111,7 +111,9 @@ fn parse_opt(path: &Path, line: usize, col: &str, s: &str) -> Result<Option<f64>
         _ => Err(err(
             path,
             Some(line),
-            format!("column `{col}`: `{s}` is not a finite number (leave the cell empty if unknown)"),
+            format!(
+                "column `{col}`: `{s}` is not a finite number (leave the cell empty if unknown)"
+            ),
         )),
     }
 }
@@ -125,9 +127,13 @@ struct Wide {
 
 fn parse_wide(path: &Path, text: &str) -> Result<Wide, AngersError> {
     let mut it = lines(text);
-    let (hl, header) = it
-        .next()
-        .ok_or_else(|| err(path, None, "empty file; expected a header `wavelength_nm,<leaf ids>`"))?;
+    let (hl, header) = it.next().ok_or_else(|| {
+        err(
+            path,
+            None,
+            "empty file; expected a header `wavelength_nm,<leaf ids>`",
+        )
+    })?;
     let head: Vec<String> = header.split(',').map(|s| s.trim().to_string()).collect();
     if head.first().map(String::as_str) != Some("wavelength_nm") {
         return Err(err(
@@ -143,10 +149,16 @@ fn parse_wide(path: &Path, text: &str) -> Result<Wide, AngersError> {
     if ids.is_empty() {
         return Err(err(path, Some(hl), "no leaf columns after `wavelength_nm`"));
     }
-    if let Some(d) = ids.iter().enumerate().find_map(|(i, a)| {
-        ids[i + 1..].iter().find(|b| *b == a).map(|_| a.clone())
-    }) {
-        return Err(err(path, Some(hl), format!("leaf column `{d}` appears twice")));
+    if let Some(d) = ids
+        .iter()
+        .enumerate()
+        .find_map(|(i, a)| ids[i + 1..].iter().find(|b| *b == a).map(|_| a.clone()))
+    {
+        return Err(err(
+            path,
+            Some(hl),
+            format!("leaf column `{d}` appears twice"),
+        ));
     }
     let mut cols: Vec<(Vec<(f64, f64)>, usize)> = vec![(Vec::new(), 0); ids.len()];
     let mut last_wl = f64::NEG_INFINITY;
@@ -274,7 +286,11 @@ pub fn load(dir: &Path) -> Result<Vec<AngersLeaf>, AngersError> {
             ));
         }
         if leaves.iter().any(|x: &AngersLeaf| x.id == id) {
-            return Err(err(&bio_path, Some(ln), format!("leaf `{id}` listed twice")));
+            return Err(err(
+                &bio_path,
+                Some(ln),
+                format!("leaf `{id}` listed twice"),
+            ));
         }
         leaves.push(AngersLeaf {
             id,
@@ -296,7 +312,10 @@ pub fn load(dir: &Path) -> Result<Vec<AngersLeaf>, AngersError> {
             return Err(err(
                 p,
                 None,
-                format!("leaf column `{extra}` has no row in `{}`", bio_path.display()),
+                format!(
+                    "leaf column `{extra}` has no row in `{}`",
+                    bio_path.display()
+                ),
             ));
         }
     }
@@ -632,12 +651,7 @@ pub fn leaf_csv(study: &Study) -> String {
                     ("cw", 1000.0),
                     ("cm", 1000.0),
                 ] {
-                    let _ = write!(
-                        s,
-                        "{},{},",
-                        opt(r.value(name), f),
-                        opt(r.stderr(name), f)
-                    );
+                    let _ = write!(s, "{},{},", opt(r.value(name), f), opt(r.stderr(name), f));
                 }
                 let missing: Vec<String> = r
                     .params
@@ -788,7 +802,8 @@ pub fn summary_text(study: &Study) -> String {
 
 /// The accuracy summary as CSV.
 pub fn summary_csv(study: &Study) -> String {
-    let mut s = String::from("quantity,unit,config,window_lo_nm,window_hi_nm,n,rmse,bias,r2,bar,met\n");
+    let mut s =
+        String::from("quantity,unit,config,window_lo_nm,window_hi_nm,n,rmse,bias,r2,bar,met\n");
     for r in &study.summary {
         let w = study
             .configs

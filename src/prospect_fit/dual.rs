@@ -97,8 +97,8 @@ impl<const N: usize> Mul for DualN<N> {
     #[inline]
     fn mul(self, o: Self) -> Self {
         let mut eps = [0.0; N];
-        for k in 0..N {
-            eps[k] = self.re * o.eps[k] + self.eps[k] * o.re;
+        for ((e, a), b) in eps.iter_mut().zip(&self.eps).zip(&o.eps) {
+            *e = self.re * b + a * o.re;
         }
         Self::new(self.re * o.re, eps)
     }
@@ -110,8 +110,8 @@ impl<const N: usize> Div for DualN<N> {
         let inv = 1.0 / o.re;
         let v = self.re * inv;
         let mut eps = [0.0; N];
-        for k in 0..N {
-            eps[k] = (self.eps[k] - v * o.eps[k]) * inv;
+        for ((e, a), b) in eps.iter_mut().zip(&self.eps).zip(&o.eps) {
+            *e = (a - v * b) * inv;
         }
         Self::new(v, eps)
     }

@@ -47,13 +47,21 @@ fn jacobian_staged_matches_dual_pass() {
         let (mut v2, mut r2, mut t2) = (v1.clone(), r1.clone(), t1.clone());
         jacobian_bands(&consts, &talf, &p, &free, &mut v1, &mut r1, &mut t1);
         jacobian_bands_dual(&consts, &talf, &p, &free, &mut v2, &mut r2, &mut t2);
-        for (a, b) in v1.iter().zip(&v2).chain(r1.iter().zip(&r2)).chain(t1.iter().zip(&t2)) {
+        for (a, b) in v1
+            .iter()
+            .zip(&v2)
+            .chain(r1.iter().zip(&r2))
+            .chain(t1.iter().zip(&t2))
+        {
             assert!(a.is_finite(), "non-finite at {p:?}");
             worst = worst.max((a - b).abs() / b.abs().max(1e-3));
         }
     }
     println!("staged vs dual: worst relative deviation {worst:e}");
-    assert!(worst < 1e-11, "staged vs dual: worst relative deviation {worst:e}");
+    assert!(
+        worst < 1e-11,
+        "staged vs dual: worst relative deviation {worst:e}"
+    );
 }
 
 #[test]
@@ -61,7 +69,9 @@ fn jacobian_matches_central_differences() {
     // Seeded LCG points inside the ranges, every 7th band (all regimes of K).
     let mut state = 0x2545_f491_4f6c_dd1du64;
     let mut u = || {
-        state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1);
         (state >> 11) as f64 / (1u64 << 53) as f64
     };
     let wl: Vec<f64> = (400..=2500).step_by(7).map(|w| w as f64).collect();
@@ -96,14 +106,19 @@ fn jacobian_matches_central_differences() {
             for (k, (a, b)) in up.iter().zip(&dn).enumerate() {
                 let fr = (a.0 - b.0) / (2.0 * h);
                 let ft = (a.1 - b.1) / (2.0 * h);
-                dev = dev.max((j.dr[k * 7 + col] - fr).abs()).max((j.dt[k * 7 + col] - ft).abs());
+                dev = dev
+                    .max((j.dr[k * 7 + col] - fr).abs())
+                    .max((j.dt[k * 7 + col] - ft).abs());
                 big = big.max(fr.abs()).max(ft.abs());
             }
             worst = worst.max(dev / big);
         }
     }
     println!("Jacobian vs central differences: worst column-relative deviation {worst:e}");
-    assert!(worst < 1e-6, "Jacobian vs central differences: worst {worst:e}");
+    assert!(
+        worst < 1e-6,
+        "Jacobian vs central differences: worst {worst:e}"
+    );
 }
 
 #[test]
@@ -113,35 +128,88 @@ fn inversion_recovers_simulated_leaf_within_stderr() {
     // errors of the truth (a miss has probability ~6e−5 per parameter if the errors are right),
     // and the standardized errors have an RMS near 1 (so the errors are not inflated either).
     let truths = [
-        ProspectParams { n: 1.4, cab: 35.0, car: 8.0, anth: 1.0, cbrown: 0.0, cw: 0.012, cm: 0.006, alpha_deg: 40.0 },
-        ProspectParams { n: 1.9, cab: 70.0, car: 15.0, anth: 0.3, cbrown: 0.0, cw: 0.02, cm: 0.01, alpha_deg: 40.0 },
-        ProspectParams { n: 1.15, cab: 10.0, car: 3.0, anth: 2.0, cbrown: 0.0, cw: 0.006, cm: 0.003, alpha_deg: 40.0 },
+        ProspectParams {
+            n: 1.4,
+            cab: 35.0,
+            car: 8.0,
+            anth: 1.0,
+            cbrown: 0.0,
+            cw: 0.012,
+            cm: 0.006,
+            alpha_deg: 40.0,
+        },
+        ProspectParams {
+            n: 1.9,
+            cab: 70.0,
+            car: 15.0,
+            anth: 0.3,
+            cbrown: 0.0,
+            cw: 0.02,
+            cm: 0.01,
+            alpha_deg: 40.0,
+        },
+        ProspectParams {
+            n: 1.15,
+            cab: 10.0,
+            car: 3.0,
+            anth: 2.0,
+            cbrown: 0.0,
+            cw: 0.006,
+            cm: 0.003,
+            alpha_deg: 40.0,
+        },
     ];
     let mut z2 = Vec::new();
     for (k, truth) in truths.iter().enumerate() {
         for seed in 0..4u64 {
             let s = simulate(truth, 400, 2450, 0.002, 100 * k as u64 + seed);
-            let opts = InvertOptions { merit: Merit::LeastSquares, ..InvertOptions::default() };
+            let opts = InvertOptions {
+                merit: Merit::LeastSquares,
+                ..InvertOptions::default()
+            };
             let r = invert_leaf(&s, &opts).unwrap();
             assert!(r.converged, "{:?}", r.termination);
             let t = truth.to_array();
             for (i, fp) in r.params.iter().enumerate().filter(|(_, p)| p.free) {
-                let se = fp.stderr.unwrap_or_else(|| panic!("{}: no stderr ({:?})", fp.name, fp.stderr_missing));
+                let se = fp
+                    .stderr
+                    .unwrap_or_else(|| panic!("{}: no stderr ({:?})", fp.name, fp.stderr_missing));
                 let z = (fp.value - t[i]) / se;
-                assert!(z.abs() < 4.0, "leaf {k} seed {seed}: {} = {} ± {se}, truth {}", fp.name, fp.value, t[i]);
+                assert!(
+                    z.abs() < 4.0,
+                    "leaf {k} seed {seed}: {} = {} ± {se}, truth {}",
+                    fp.name,
+                    fp.value,
+                    t[i]
+                );
                 z2.push(z * z);
             }
             let rmse = r.rmse_r.unwrap();
-            assert!((rmse / 0.002 - 1.0).abs() < 0.1, "RMSE(R) {rmse} vs noise 0.002");
+            assert!(
+                (rmse / 0.002 - 1.0).abs() < 0.1,
+                "RMSE(R) {rmse} vs noise 0.002"
+            );
         }
     }
     let rms = (z2.iter().sum::<f64>() / z2.len() as f64).sqrt();
-    assert!((0.6..1.5).contains(&rms), "RMS of standardized errors {rms}");
+    assert!(
+        (0.6..1.5).contains(&rms),
+        "RMS of standardized errors {rms}"
+    );
 }
 
 #[test]
 fn inversion_on_window_frees_the_convention_set_and_recovers() {
-    let truth = ProspectParams { n: 1.6, cab: 45.0, car: 9.0, anth: 0.0, cbrown: 0.0, cw: 0.01, cm: 0.01, alpha_deg: 40.0 };
+    let truth = ProspectParams {
+        n: 1.6,
+        cab: 45.0,
+        car: 9.0,
+        anth: 0.0,
+        cbrown: 0.0,
+        cw: 0.01,
+        cm: 0.01,
+        alpha_deg: 40.0,
+    };
     let s = simulate(&truth, 400, 2450, 0.0005, 7);
     let r = invert_leaf(&s, &InvertOptions::window(700.0, 720.0)).unwrap();
     assert_eq!(r.n_reflectance, 21);
@@ -149,7 +217,10 @@ fn inversion_on_window_frees_the_convention_set_and_recovers() {
     assert_eq!(free, ["n", "cab", "car", "anth"]);
     assert_eq!(r.value("cw"), Some(0.01));
     let cab = r.param("cab").unwrap();
-    assert!((cab.value - 45.0).abs() < 4.0 * cab.stderr.unwrap(), "{cab:?}");
+    assert!(
+        (cab.value - 45.0).abs() < 4.0 * cab.stderr.unwrap(),
+        "{cab:?}"
+    );
     let r = invert_leaf(&s, &InvertOptions::window(1700.0, 2400.0)).unwrap();
     let free: Vec<&str> = r.params.iter().filter(|p| p.free).map(|p| p.name).collect();
     assert_eq!(free, ["n", "cw", "cm"]);
@@ -164,19 +235,37 @@ fn inversion_on_window_frees_the_convention_set_and_recovers() {
 fn rmse_sum_merit_is_stationary() {
     // At the reported optimum, the merit RMSE_R + RMSE_T does not decrease along any
     // parameter (central differences, relative step 1e-4 of each value).
-    let truth = ProspectParams { n: 1.5, cab: 30.0, car: 7.0, anth: 0.5, cbrown: 0.0, cw: 0.011, cm: 0.005, alpha_deg: 40.0 };
+    let truth = ProspectParams {
+        n: 1.5,
+        cab: 30.0,
+        car: 7.0,
+        anth: 0.5,
+        cbrown: 0.0,
+        cw: 0.011,
+        cm: 0.005,
+        alpha_deg: 40.0,
+    };
     let mut s = simulate(&truth, 400, 2450, 0.003, 11);
     // Unequal misfit of R and T, so the RMSE-sum optimum differs from the least-squares one.
     for v in s.transmittance.iter_mut() {
         v.1 *= 0.97;
     }
     let r = invert_leaf(&s, &InvertOptions::default()).unwrap();
-    let ls = invert_leaf(&s, &InvertOptions { merit: Merit::LeastSquares, ..InvertOptions::default() }).unwrap();
+    let ls = invert_leaf(
+        &s,
+        &InvertOptions {
+            merit: Merit::LeastSquares,
+            ..InvertOptions::default()
+        },
+    )
+    .unwrap();
     assert!(r.merit <= ls.merit, "{} vs {}", r.merit, ls.merit);
     let merit_at = |q: &[f64; 8]| {
         let pp = ProspectParams::from_slice(q).unwrap();
         let ms = |l: &[(f64, f64)], pick: fn((f64, f64)) -> f64| {
-            (l.iter().map(|&(w, y)| (pick(leaf_rt(&band(w).unwrap(), &pp.to_array())) - y).powi(2)).sum::<f64>()
+            (l.iter()
+                .map(|&(w, y)| (pick(leaf_rt(&band(w).unwrap(), &pp.to_array())) - y).powi(2))
+                .sum::<f64>()
                 / l.len() as f64)
                 .sqrt()
         };
@@ -184,7 +273,12 @@ fn rmse_sum_merit_is_stationary() {
     };
     let base: [f64; 8] = r.values().to_array();
     let f0 = merit_at(&base);
-    for (i, p) in r.params.iter().enumerate().filter(|(_, p)| p.free && p.stderr.is_some()) {
+    for (i, p) in r
+        .params
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| p.free && p.stderr.is_some())
+    {
         let h = 1e-4 * base[i].abs();
         let mut up = base;
         up[i] += h;
@@ -193,7 +287,11 @@ fn rmse_sum_merit_is_stationary() {
         let slope = (merit_at(&up) - merit_at(&dn)) / (2.0 * h);
         // Relative to the merit's change over one standard error.
         let rel = slope.abs() * p.stderr.unwrap() / f0;
-        assert!(rel < 1e-3, "{}: merit slope {slope:e} (relative {rel:e})", p.name);
+        assert!(
+            rel < 1e-3,
+            "{}: merit slope {slope:e} (relative {rel:e})",
+            p.name
+        );
     }
 }
 
@@ -204,7 +302,10 @@ fn bad_input_is_refused_with_clear_errors() {
     let mut s = good.clone();
     s.reflectance[3].1 = f64::NAN;
     let e = invert_leaf(&s, &o).unwrap_err().to_string();
-    assert!(e.contains("reflectance at 603 nm") && e.contains("finite"), "{e}");
+    assert!(
+        e.contains("reflectance at 603 nm") && e.contains("finite"),
+        "{e}"
+    );
     let mut s = good.clone();
     s.transmittance[0].1 = 45.0;
     let e = invert_leaf(&s, &o).unwrap_err().to_string();
@@ -217,17 +318,35 @@ fn bad_input_is_refused_with_clear_errors() {
     s.reflectance.push((650.0, 0.3));
     let e = invert_leaf(&s, &o).unwrap_err().to_string();
     assert!(e.contains("given twice"), "{e}");
-    let e = invert_leaf(&good, &InvertOptions::window(1700.0, 2400.0)).unwrap_err().to_string();
-    assert!(e.contains("no measured band") && e.contains("600–900 nm"), "{e}");
-    let e = invert_leaf(&good, &InvertOptions::window(900.0, 700.0)).unwrap_err().to_string();
+    let e = invert_leaf(&good, &InvertOptions::window(1700.0, 2400.0))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("no measured band") && e.contains("600–900 nm"),
+        "{e}"
+    );
+    let e = invert_leaf(&good, &InvertOptions::window(900.0, 700.0))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("LO ≤ HI"), "{e}");
-    let bad_values = InvertOptions { values: Some(ProspectParams { cw: 12.0, ..ProspectParams::default() }), ..o.clone() };
+    let bad_values = InvertOptions {
+        values: Some(ProspectParams {
+            cw: 12.0,
+            ..ProspectParams::default()
+        }),
+        ..o.clone()
+    };
     let e = invert_leaf(&good, &bad_values).unwrap_err().to_string();
     assert!(e.contains("cw") && e.contains("g cm⁻²"), "{e}");
     assert!(FreeSet::from_names(&["cab", "alpha_deg"]).is_err());
     assert!(FreeSet::from_names::<&str>(&[]).is_err());
-    assert_eq!(FreeSet::from_names(&["n", "cm"]).unwrap().names(), ["n", "cm"]);
-    let e = invert_leaf(&LeafSpectra::default(), &o).unwrap_err().to_string();
+    assert_eq!(
+        FreeSet::from_names(&["n", "cm"]).unwrap().names(),
+        ["n", "cm"]
+    );
+    let e = invert_leaf(&LeafSpectra::default(), &o)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("no bands at all"), "{e}");
 }
 
@@ -240,7 +359,10 @@ fn angers_loader_reads_the_shared_copy() {
     assert_eq!(l.measured.cab, Some(12.54));
     assert_eq!(l.measured.lma_g_cm2, Some(0.0055));
     assert_eq!(l.spectra.reflectance.len() + l.dropped_r, 2051);
-    assert_eq!(l.spectra.reflectance[0], (400.0, l.spectra.reflectance[0].1));
+    assert_eq!(
+        l.spectra.reflectance[0],
+        (400.0, l.spectra.reflectance[0].1)
+    );
     // PROVENANCE: an03r0045 has empty transmittance cells; they are dropped, not read as 0.
     let l45 = leaves.iter().find(|l| l.id == "an03r0045").unwrap();
     assert!(l45.dropped_t > 0);
@@ -257,11 +379,19 @@ fn angers_leaves_invert_near_their_measured_contents() {
         assert!(r.converged, "{}: {:?}", l.id, r.termination);
         let cab = r.value("cab").unwrap();
         let m = l.measured.cab.unwrap();
-        assert!((cab - m).abs() < 0.25 * m + 5.0, "{}: Cab {cab} vs measured {m}", l.id);
+        assert!(
+            (cab - m).abs() < 0.25 * m + 5.0,
+            "{}: Cab {cab} vs measured {m}",
+            l.id
+        );
         let n = r.value("n").unwrap();
         let nr = l.measured.n_reported.unwrap();
         assert!((n - nr).abs() < 0.1, "{}: N {n} vs reported {nr}", l.id);
-        assert!(r.rmse_r.unwrap() < 0.03 && r.rmse_t.unwrap() < 0.03, "{}: {r:?}", l.id);
+        assert!(
+            r.rmse_r.unwrap() < 0.03 && r.rmse_t.unwrap() < 0.03,
+            "{}: {r:?}",
+            l.id
+        );
     }
 }
 
@@ -271,16 +401,37 @@ fn angers_loader_errors_name_file_and_line() {
     std::fs::create_dir_all(&dir).unwrap();
     let bio = "leaf_id,species,N_reported,Cab_ug_cm2,Car_ug_cm2,EWT_g_cm2,LMA_g_cm2\na,x,1.5,40,10,0.01,0.005\n";
     std::fs::write(dir.join("biochemistry.csv"), bio).unwrap();
-    std::fs::write(dir.join("reflectance.csv"), "wavelength_nm,a\n400,0.05\n401,abc\n").unwrap();
-    std::fs::write(dir.join("transmittance.csv"), "wavelength_nm,a\n400,0.05\n401,0.06\n").unwrap();
+    std::fs::write(
+        dir.join("reflectance.csv"),
+        "wavelength_nm,a\n400,0.05\n401,abc\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("transmittance.csv"),
+        "wavelength_nm,a\n400,0.05\n401,0.06\n",
+    )
+    .unwrap();
     let e = angers::load(&dir).unwrap_err().to_string();
-    assert!(e.contains("reflectance.csv:3") && e.contains("`abc`"), "{e}");
-    std::fs::write(dir.join("reflectance.csv"), "wavelength_nm,a\n400,0.05\n401\n").unwrap();
+    assert!(
+        e.contains("reflectance.csv:3") && e.contains("`abc`"),
+        "{e}"
+    );
+    std::fs::write(
+        dir.join("reflectance.csv"),
+        "wavelength_nm,a\n400,0.05\n401\n",
+    )
+    .unwrap();
     let e = angers::load(&dir).unwrap_err().to_string();
-    assert!(e.contains("reflectance.csv:3") && e.contains("fields"), "{e}");
+    assert!(
+        e.contains("reflectance.csv:3") && e.contains("fields"),
+        "{e}"
+    );
     std::fs::write(dir.join("reflectance.csv"), "wavelength_nm,b\n400,0.05\n").unwrap();
     let e = angers::load(&dir).unwrap_err().to_string();
-    assert!(e.contains("biochemistry.csv:2") && e.contains("`a` has no column"), "{e}");
+    assert!(
+        e.contains("biochemistry.csv:2") && e.contains("`a` has no column"),
+        "{e}"
+    );
     std::fs::write(dir.join("biochemistry.csv"), "leaf_id,species\n").unwrap();
     let e = angers::load(&dir).unwrap_err().to_string();
     assert!(e.contains("missing column `N_reported`"), "{e}");
@@ -292,7 +443,12 @@ fn angers_loader_errors_name_file_and_line() {
 #[test]
 fn study_summary_judges_bars() {
     let q = angers::Quantity::Cab;
-    let s = angers::accuracy(q, "full", &[(10.0, 12.0), (20.0, 18.0), (30.0, 30.0)], Some(1.5));
+    let s = angers::accuracy(
+        q,
+        "full",
+        &[(10.0, 12.0), (20.0, 18.0), (30.0, 30.0)],
+        Some(1.5),
+    );
     assert_eq!(s.n, 3);
     assert!((s.rmse - (8.0f64 / 3.0).sqrt()).abs() < 1e-12);
     assert!(s.bias.abs() < 1e-12);
