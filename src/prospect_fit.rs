@@ -222,7 +222,7 @@ pub struct InvertOptions {
     pub start: Start,
     /// Merit.
     pub merit: Merit,
-    /// Solver settings (default: relative tolerances 1e-10, which resolve the contents far
+    /// Solver settings (default: [`default_settings`], which resolve the contents far
     /// below their uncertainty).
     pub settings: LmSettings,
 }
@@ -247,7 +247,8 @@ impl InvertOptions {
     }
 }
 
-/// The inversion's default LM settings: relative tolerances 1e-10.
+/// The inversion's default LM settings: ftol = xtol = 1e-8, gtol = 1e-5 (tightening them to
+/// 1e-12/1e-10 changes no ANGERS RMSE in its fourth digit and costs 1.7× the time).
 pub fn default_settings() -> LmSettings {
     LmSettings {
         ftol: 1e-8,
