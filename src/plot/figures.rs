@@ -1,7 +1,7 @@
 //! The report figures: fit curves with error bars and a residual panel (mirror curves, s and
 //! p), MCMC traces, and the corner plot of a posterior. PNG and SVG, written atomically.
 
-use super::{register_font, tmp_path, PlotError, COLORS};
+use super::{write_png_svg, PlotError, COLORS};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -32,29 +32,6 @@ fn finite_range(v: impl Iterator<Item = f64>) -> (f64, f64) {
     }
     let pad = ((hi - lo) * 0.06).max(1e-12 * hi.abs().max(1.0));
     (lo - pad, hi + pad)
-}
-
-/// Write `stem.png` and `stem.svg` with `draw` on each backend; no partial file on failure.
-fn both<F>(stem: &Path, draw: F) -> Result<[PathBuf; 2], PlotError>
-where
-    F: Fn(bool, &Path) -> Result<(), String>,
-{
-    register_font();
-    let png = stem.with_extension("png");
-    let svg = stem.with_extension("svg");
-    for (path, is_png) in [(&png, true), (&svg, false)] {
-        let tmp = tmp_path(path);
-        let res = draw(is_png, &tmp)
-            .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
-        if let Err(message) = res {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(PlotError {
-                path: path.display().to_string(),
-                message,
-            });
-        }
-    }
-    Ok([png, svg])
 }
 
 fn fit_panels<DB: DrawingBackend>(
@@ -177,7 +154,7 @@ pub fn fit_chart(
     curves: &[FitCurve],
 ) -> Result<[PathBuf; 2], PlotError> {
     let size = (900, 720);
-    both(stem, |png, tmp| {
+    write_png_svg(stem, |png, tmp| {
         if png {
             fit_panels(
                 BitMapBackend::new(tmp, size).into_drawing_area(),
@@ -261,7 +238,7 @@ pub fn trace_chart(
     burn: usize,
 ) -> Result<[PathBuf; 2], PlotError> {
     let size = (900, (160 * names.len().max(1) as u32 + 40).min(4000));
-    both(stem, |png, tmp| {
+    write_png_svg(stem, |png, tmp| {
         if png {
             trace_panels(
                 BitMapBackend::new(tmp, size).into_drawing_area(),
@@ -437,7 +414,7 @@ pub fn corner_chart(
     }
     let side = (220 * names.len().max(1) as u32 + 60).min(2400);
     let size = (side, side);
-    both(stem, |png, tmp| {
+    write_png_svg(stem, |png, tmp| {
         if png {
             corner_panels(
                 BitMapBackend::new(tmp, size).into_drawing_area(),

@@ -176,34 +176,19 @@ pub(crate) fn tmp_path(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.tmp-{}.{ext}", std::process::id()))
 }
 
-/// Draw `series` to `stem.png` and `stem.svg` (800 × 560 px). Returns the two paths.
-///
-/// # Errors
-/// Drawing or I/O failures; no partial file is left behind.
-pub fn line_chart(
-    stem: &Path,
-    spec: &ChartSpec,
-    series: &[Series],
-) -> Result<[PathBuf; 2], PlotError> {
+/// Write `stem.png` and `stem.svg` with `draw(is_png, temp_path)` for each; each file goes to
+/// a temp name first and is renamed into place, so no partial file is left on failure.
+pub(crate) fn write_png_svg<F>(stem: &Path, draw: F) -> Result<[PathBuf; 2], PlotError>
+where
+    F: Fn(bool, &Path) -> Result<(), String>,
+{
     register_font();
     let png = stem.with_extension("png");
     let svg = stem.with_extension("svg");
     for (path, is_png) in [(&png, true), (&svg, false)] {
         let tmp = tmp_path(path);
-        let res = if is_png {
-            draw(
-                BitMapBackend::new(&tmp, (800, 560)).into_drawing_area(),
-                spec,
-                series,
-            )
-        } else {
-            draw(
-                SVGBackend::new(&tmp, (800, 560)).into_drawing_area(),
-                spec,
-                series,
-            )
-        }
-        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
+        let res = draw(is_png, &tmp)
+            .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
         if let Err(message) = res {
             let _ = std::fs::remove_file(&tmp);
             return Err(PlotError {
@@ -213,6 +198,32 @@ pub fn line_chart(
         }
     }
     Ok([png, svg])
+}
+
+/// Draw `series` to `stem.png` and `stem.svg` (800 × 560 px). Returns the two paths.
+///
+/// # Errors
+/// Drawing or I/O failures; no partial file is left behind.
+pub fn line_chart(
+    stem: &Path,
+    spec: &ChartSpec,
+    series: &[Series],
+) -> Result<[PathBuf; 2], PlotError> {
+    write_png_svg(stem, |png, tmp| {
+        if png {
+            draw(
+                BitMapBackend::new(tmp, (800, 560)).into_drawing_area(),
+                spec,
+                series,
+            )
+        } else {
+            draw(
+                SVGBackend::new(tmp, (800, 560)).into_drawing_area(),
+                spec,
+                series,
+            )
+        }
+    })
 }
 
 #[cfg(test)]
