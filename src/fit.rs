@@ -382,3 +382,106 @@ pub fn fit_lm(
         lm: rep,
     })
 }
+
+/// Fit `model` to `obs` with one of the argmin solvers (Nelder–Mead, L-BFGS, particle swarm)
+/// on the same objective as [`fit_lm`] (−log posterior = χ²/2 with flat priors in the box),
+/// for comparison runs. These solvers give a point estimate only: every standard error is
+/// missing with that reason (use LM or `cuticle sample` for uncertainties).
+///
+/// # Errors
+/// Set-up errors; a solver that cannot start (e.g. a non-finite cost at the start). Not
+/// converging is reported in the summary.
+pub fn fit_other(
+    model: Arc<dyn Model>,
+    obs: Vec<Observation>,
+    spec: &FitSpec,
+    solver: &crate::solve::other::OtherSolver,
+) -> Result<FitSummary, FitError> {
+    use crate::problem::Objective;
+    use crate::solve::other::{minimize, OtherSettings, OtherTermination};
+    let r = roles(model.as_ref(), spec)?;
+    let n_obs = obs.len();
+    let mut prob = FitProblem::new(model.clone(), obs, r)?;
+    for (n, lo, hi) in &spec.bounds {
+        prob.set_bounds(n, *lo, *hi)?;
+    }
+    let obj = Objective::new(prob);
+    // The swarm's iterations cost one evaluation per particle: 1000 of them (40,000
+    // evaluations) is its budget here; the others keep the default cap.
+    let settings = match solver {
+        crate::solve::other::OtherSolver::ParticleSwarm { .. } => OtherSettings {
+            max_iters: 1000,
+            ..OtherSettings::default()
+        },
+        _ => OtherSettings::default(),
+    };
+    let rep = minimize(&obj, solver, &settings).map_err(|e| FitError::Solver(e.to_string()))?;
+    let chi2 = obj.chi2(&rep.x).unwrap_or(f64::NAN);
+    let k = rep.x.len() as f64;
+    let dof = n_obs as i64 - rep.x.len() as i64;
+    let why = format!(
+        "the {} solver gives a point estimate only; use --solver lm (covariance) or \
+         `cuticle sample` (posterior) for error bars",
+        solver.name()
+    );
+    let params: Vec<FittedParam> = rep
+        .names
+        .iter()
+        .zip(&rep.x)
+        .enumerate()
+        .map(|(i, (name, &value))| {
+            let (lo, hi) = (obj.lower()[i], obj.upper()[i]);
+            let bound = if value <= lo {
+                "AtLower"
+            } else if value >= hi {
+                "AtUpper"
+            } else {
+                "Interior"
+            };
+            FittedParam {
+                name: name.clone(),
+                value,
+                stderr: None,
+                stderr_missing: Some(why.clone()),
+                bound: bound.into(),
+            }
+        })
+        .collect();
+    let mut predicted = vec![f64::NAN; n_obs];
+    if obj.problem().predict(&rep.x, &mut predicted).is_err() {
+        predicted.fill(f64::NAN);
+    }
+    // The LM report slot carries the LM's view of the same point (no iterations), so the
+    // report has one shape for every solver.
+    let lm_view = lm::solve(
+        obj.problem(),
+        &rep.x,
+        &lm::Bounds::new(obj.lower().to_vec(), obj.upper().to_vec()),
+        &LmSettings {
+            max_evaluations: 1,
+            ..LmSettings::default()
+        },
+    )
+    .map_err(|e| FitError::Solver(e.to_string()))?;
+    let success = matches!(rep.termination, OtherTermination::Converged);
+    Ok(FitSummary {
+        predicted,
+        model: model.id().to_string(),
+        solver: solver.name(),
+        chi2,
+        dof,
+        reduced_chi2: (dof > 0).then(|| chi2 / dof as f64),
+        aic: chi2 + 2.0 * k,
+        bic: chi2 + k * (n_obs as f64).ln(),
+        n_obs,
+        termination: format!("{:?}", rep.termination),
+        success,
+        nfev: rep.cost_evaluations as usize,
+        njev: rep.gradient_evaluations as usize,
+        seconds: rep.seconds,
+        strong_correlations: Vec::new(),
+        warnings: vec![why],
+        params,
+        lm: lm_view,
+    })
+}

@@ -222,3 +222,35 @@ fn prior_parse_accepts_the_documented_forms_and_names_bad_ones() {
         .contains("not a number"));
     assert!(Prior::parse("normal(1,-2)").is_err());
 }
+
+#[test]
+fn fit_other_solvers_report_point_estimates_and_lbfgs_meets_lm() {
+    use crate::fit::{fit_lm, fit_other};
+    use crate::solve::other::OtherSolver;
+    let (m, obs) = one_leaf(10);
+    let spec = FitSpec::default();
+    let lm = fit_lm(m.clone(), obs.clone(), &spec).unwrap();
+    let bf = fit_other(m.clone(), obs.clone(), &spec, &OtherSolver::lbfgs()).unwrap();
+    assert_eq!(bf.solver, "lbfgs");
+    let s_lm = lm.params.iter().find(|p| p.name == "sigma_nm").unwrap();
+    let s_bf = bf.params.iter().find(|p| p.name == "sigma_nm").unwrap();
+    let se = s_lm.stderr.unwrap();
+    assert!(
+        (s_bf.value - s_lm.value).abs() < 0.05 * se,
+        "{} vs {}",
+        s_bf.value,
+        s_lm.value
+    );
+    assert!((bf.chi2 - lm.chi2).abs() < 1e-6 * lm.chi2);
+    for p in &bf.params {
+        assert!(p.stderr.is_none());
+        assert!(p
+            .stderr_missing
+            .as_deref()
+            .unwrap()
+            .contains("point estimate"));
+    }
+    let nm = fit_other(m, obs, &spec, &OtherSolver::nelder_mead()).unwrap();
+    assert!(nm.chi2.is_finite() && nm.chi2 >= lm.chi2 * (1.0 - 1e-9));
+    assert_eq!(nm.predicted.len(), nm.n_obs);
+}

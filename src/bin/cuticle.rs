@@ -115,6 +115,10 @@ enum Cmd {
         /// One dataset: draw data ± σ, the fitted model and the residuals to STEM.png/.svg.
         #[arg(long, value_name = "STEM")]
         plot: Option<PathBuf>,
+        /// Solver: `lm` (bounded Levenberg–Marquardt, with error bars) or, for comparison
+        /// runs, the argmin solvers `nelder-mead`, `lbfgs`, `pso` (point estimates only).
+        #[arg(long, default_value = "lm")]
+        solver: String,
     },
     /// Sample the posterior (affine-invariant ensemble MCMC started at the LM mode): medians,
     /// 68 % / 95 % credible intervals, τ, ESS, R̂; chains saved append-only with --chains.
@@ -629,8 +633,18 @@ fn run(cli: Cli) -> Result<()> {
             format,
             out,
             plot,
+            solver,
         } => {
             let m = reg.get(&setup.model)?;
+            let other = match solver.as_str() {
+                "lm" => None,
+                "nelder-mead" => Some(cuticle::solve::other::OtherSolver::nelder_mead()),
+                "lbfgs" => Some(cuticle::solve::other::OtherSolver::lbfgs()),
+                "pso" | "particle-swarm" => {
+                    Some(cuticle::solve::other::OtherSolver::particle_swarm())
+                }
+                _ => anyhow::bail!("--solver `{solver}`: choose lm, nelder-mead, lbfgs or pso"),
+            };
             let chans = setup.channels()?;
             let spec = setup.spec()?;
             let batch_paths = if !cuticle::batch::is_dataset(&dataset) {
@@ -643,6 +657,11 @@ fn run(cli: Cli) -> Result<()> {
                 None => Some(cuticle::data::Dataset::load(&dataset)?),
             };
             let many_leaves = ds.as_ref().is_some_and(|d| d.leaf_ids().len() > 1);
+            if (batch_paths.is_some() || many_leaves) && other.is_some() {
+                anyhow::bail!(
+                    "--solver {solver}: folders and multi-leaf datasets are fitted with lm; run the argmin solvers on one leaf"
+                );
+            }
             if batch_paths.is_some() || many_leaves {
                 let paths = batch_paths.unwrap_or_else(|| vec![dataset.clone()]);
                 let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
@@ -675,7 +694,10 @@ fn run(cli: Cli) -> Result<()> {
             let ds = ds.ok_or_else(|| anyhow::anyhow!("internal: no dataset"))?;
             let obs = cuticle::batch::observations_for(&ds, m.as_ref(), &chans)?;
             let names: Vec<&str> = m.outputs().iter().map(|o| o.name).collect();
-            let f = cuticle::fit::fit_lm(m.clone(), obs.clone(), &spec)?;
+            let f = match &other {
+                None => cuticle::fit::fit_lm(m.clone(), obs.clone(), &spec)?,
+                Some(o) => cuticle::fit::fit_other(m.clone(), obs.clone(), &spec, o)?,
+            };
             match format {
                 ReportFormat::Text => print!("{}", f.full()),
                 ReportFormat::Brief => println!("{}", f.brief()),
