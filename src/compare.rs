@@ -1748,6 +1748,32 @@ fn thickness_starts() -> Vec<f64> {
     (0..50).map(|i| 30.0 + 60.0 * i as f64).collect()
 }
 
+/// The rung that adds a wax film (thickness free in [0, 3000] nm, multi-start over orders).
+fn film_rung() -> Rung {
+    Rung {
+        label: "+ wax film d".into(),
+        alternatives: vec![Change {
+            label: "+film".into(),
+            free: vec![("thickness_nm".into(), 0.0, 3000.0)],
+            multi_start: vec![("thickness_nm".into(), thickness_starts())],
+            ..Default::default()
+        }],
+    }
+}
+
+/// The rung that frees the λ-law slope of n_w (prior box ±1.5e-4 nm⁻¹, see the module docs).
+fn wax_law_rung() -> Rung {
+    Rung {
+        label: "+ λ-dependent n_w".into(),
+        alternatives: vec![Change {
+            label: "+dn/dλ".into(),
+            free: vec![("n_w_slope".into(), -1.5e-4, 1.5e-4)],
+            start: vec![("n_w_slope".into(), 0.0)],
+            ..Default::default()
+        }],
+    }
+}
+
 /// The mirror-geometry ladder: `leaf_mirror_lambert` (bare Fresnel specular, unpolarized
 /// Lambertian diffuse; n_w and per-band c(λ) free) → + roughness σs ∈ [0, 500] nm → + wax film
 /// d ∈ [0, 3000] nm → + diffuse polarization (`leaf_mirror`: the diffuse light crosses the
@@ -1784,15 +1810,7 @@ pub fn mirror_ladder() -> SelectLadder {
                     ..Default::default()
                 }],
             },
-            Rung {
-                label: "+ wax film d".into(),
-                alternatives: vec![Change {
-                    label: "+film".into(),
-                    free: vec![("thickness_nm".into(), 0.0, 3000.0)],
-                    multi_start: vec![("thickness_nm".into(), thickness_starts())],
-                    ..Default::default()
-                }],
-            },
+            film_rung(),
             Rung {
                 label: "+ diffuse polarization".into(),
                 alternatives: vec![Change {
@@ -1801,15 +1819,7 @@ pub fn mirror_ladder() -> SelectLadder {
                     ..Default::default()
                 }],
             },
-            Rung {
-                label: "+ λ-dependent n_w".into(),
-                alternatives: vec![Change {
-                    label: "+dn/dλ".into(),
-                    free: vec![("n_w_slope".into(), -1.5e-4, 1.5e-4)],
-                    start: vec![("n_w_slope".into(), 0.0)],
-                    ..Default::default()
-                }],
-            },
+            wax_law_rung(),
         ],
     }
 }
@@ -1848,15 +1858,7 @@ pub fn brf_ladder() -> SelectLadder {
                     ..Default::default()
                 }],
             },
-            Rung {
-                label: "+ wax film d".into(),
-                alternatives: vec![Change {
-                    label: "+film".into(),
-                    free: vec![("thickness_nm".into(), 0.0, 3000.0)],
-                    multi_start: vec![("thickness_nm".into(), thickness_starts())],
-                    ..Default::default()
-                }],
-            },
+            film_rung(),
             Rung {
                 label: "+ diffuse polarization".into(),
                 alternatives: vec![Change {
@@ -1868,15 +1870,7 @@ pub fn brf_ladder() -> SelectLadder {
                     ..Default::default()
                 }],
             },
-            Rung {
-                label: "+ λ-dependent n_w".into(),
-                alternatives: vec![Change {
-                    label: "+dn/dλ".into(),
-                    free: vec![("n_w_slope".into(), -1.5e-4, 1.5e-4)],
-                    start: vec![("n_w_slope".into(), 0.0)],
-                    ..Default::default()
-                }],
-            },
+            wax_law_rung(),
         ],
     }
 }
