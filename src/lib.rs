@@ -34,6 +34,7 @@ pub mod problem;
 pub mod prospect_fit;
 #[cfg(feature = "python")]
 pub mod python;
+pub mod recovery;
 pub mod reduce;
 pub mod registry;
 #[cfg(feature = "plot")]

@@ -347,6 +347,22 @@ enum StudyCmd {
 
 #[derive(Subcommand)]
 enum ValidateCmd {
+    /// Recovery on simulated leaves (SPEC §11 species, thesis mirror plan, seeded noise): σs
+    /// coverage of the 68 % / 95 % intervals; exits 1 if a rate is off by more than 5 points.
+    Recovery {
+        /// Repeats per species.
+        #[arg(long, default_value_t = 200)]
+        repeats: usize,
+        /// Relative noise of each value.
+        #[arg(long, default_value_t = 0.02)]
+        noise: f64,
+        /// Seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output: `text` (per-species table) or `csv` (every repeat).
+        #[arg(long, value_enum, default_value = "text")]
+        format: TableFormat,
+    },
     /// Seeded MCMC correctness targets (Gaussian, Rosenbrock, bimodal, wrong target, snooker,
     /// evidence); exits 1 if a check fails.
     Mcmc,
@@ -931,6 +947,24 @@ fn run(cli: Cli) -> Result<()> {
             println!("{} points; table {}", r.rows.len(), r.csv.display());
             for c in &r.charts {
                 println!("  chart {}", c.display());
+            }
+        }
+        Cmd::Validate {
+            what:
+                ValidateCmd::Recovery {
+                    repeats,
+                    noise,
+                    seed,
+                    format,
+                },
+        } => {
+            let r = cuticle::recovery::run(repeats, noise, seed).map_err(|e| anyhow::anyhow!(e))?;
+            match format {
+                TableFormat::Text => print!("{}", r.text()),
+                TableFormat::Csv => print!("{}", r.csv()),
+            }
+            if !r.passed {
+                std::process::exit(1);
             }
         }
         Cmd::Validate {
