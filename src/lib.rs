@@ -25,6 +25,7 @@ pub mod demo;
 pub mod describe;
 pub mod eval;
 pub mod fit;
+pub mod fit_study;
 pub mod ghs_fft;
 pub mod ghs_study;
 pub mod par;

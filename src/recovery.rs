@@ -142,26 +142,7 @@ pub fn run(repeats: usize, noise_rel: f64, seed: u64) -> Result<Recovery, String
     let t0 = std::time::Instant::now();
     let reg = Registry::builtin().map_err(|e| e.to_string())?;
     let mirror = reg.get("leaf_mirror").map_err(|e| e.to_string())?;
-    let prospect = reg.get("prospect_d").map_err(|e| e.to_string())?;
-    // c(λ) of a generic green leaf from PROSPECT-D (its defaults).
-    let pp: Vec<f64> = prospect.params().iter().map(|p| p.default).collect();
-    let pg: Vec<Geometry> = BANDS
-        .iter()
-        .map(|&w| Geometry {
-            wavelength_nm: w,
-            ..Default::default()
-        })
-        .collect();
-    let mut rt = vec![0.0; 2 * BANDS.len()];
-    prospect
-        .eval(&pp, &pg, &mut rt)
-        .map_err(|e| e.to_string())?;
-    let c: Vec<f64> = rt.chunks(2).map(|v| v[0]).collect();
-    let names: Vec<&str> = mirror.params().iter().map(|p| p.name).collect();
-    let outs: Vec<&str> = mirror.outputs().iter().map(|o| o.name).collect();
-    let ks = outs.iter().position(|o| *o == "brf_s").ok_or("no brf_s")?;
-    let kp = outs.iter().position(|o| *o == "brf_p").ok_or("no brf_p")?;
-    let angles = mirror_angles_deg();
+    let c = diffuse_c(&reg, &BANDS)?;
     let jobs: Vec<(usize, usize)> = (0..SPECIES.len())
         .flat_map(|s| (0..repeats).map(move |r| (s, r)))
         .collect();
@@ -169,65 +150,8 @@ pub fn run(repeats: usize, noise_rel: f64, seed: u64) -> Result<Recovery, String
         .par_iter()
         .map(|&(si, r)| {
             let sp = SPECIES[si];
-            let mut rng = rand::rngs::StdRng::seed_from_u64(seed_of(seed, si, r));
-            // σs ~ N(mean, sd) truncated to the species' range (rejection).
-            let sigma = loop {
-                let z: f64 = StandardNormal.sample(&mut rng);
-                let v = sp.sigma_mean + sp.sigma_sd * z;
-                if (sp.sigma_range.0..=sp.sigma_range.1).contains(&v) {
-                    break v;
-                }
-            };
-            let truth = |n: &str| -> f64 {
-                match n {
-                    "sigma_nm" => sigma,
-                    "thickness_nm" => sp.thickness_nm,
-                    _ => mirror
-                        .params()
-                        .iter()
-                        .find(|p| p.name == n)
-                        .map_or(f64::NAN, |p| p.default),
-                }
-            };
-            let mut obs = Vec::new();
-            for (b, &wl) in BANDS.iter().enumerate() {
-                let p: Vec<f64> = names
-                    .iter()
-                    .map(|n| if *n == "k_l" { c[b] } else { truth(n) })
-                    .collect();
-                let geoms: Vec<Geometry> = angles
-                    .iter()
-                    .map(|&t| Geometry::from_deg(t, t, 180.0, wl))
-                    .collect();
-                let mut out = vec![0.0; geoms.len() * outs.len()];
-                mirror
-                    .eval(&p, &geoms, &mut out)
-                    .map_err(|e| e.to_string())?;
-                for (gi, g) in geoms.iter().enumerate() {
-                    for k in [ks, kp] {
-                        let y = out[gi * outs.len() + k];
-                        let sd = noise_rel * y.abs().max(1e-4);
-                        let z: f64 = StandardNormal.sample(&mut rng);
-                        obs.push(Observation {
-                            geom: *g,
-                            output: k,
-                            value: y + sd * z,
-                            sigma: sd,
-                        });
-                    }
-                }
-            }
-            let spec = FitSpec {
-                free: vec!["sigma_nm".into()],
-                per_band: vec!["k_l".into()],
-                fixed: names
-                    .iter()
-                    .filter(|n| !matches!(**n, "sigma_nm" | "k_l"))
-                    .map(|n| (n.to_string(), truth(n)))
-                    .collect(),
-                start: vec![("sigma_nm".into(), 30.0), ("k_l".into(), 0.1)],
-                bounds: vec![("sigma_nm".into(), 10.0, 250.0)],
-            };
+            let (sigma, obs, spec) =
+                simulate_leaf(&mirror, &c, &sp, &BANDS, noise_rel, seed_of(seed, si, r))?;
             let f = fit_lm(mirror.clone(), obs, &spec).map_err(|e| e.to_string())?;
             let s = f
                 .params
@@ -289,6 +213,108 @@ pub fn run(repeats: usize, noise_rel: f64, seed: u64) -> Result<Recovery, String
         seconds: t0.elapsed().as_secs_f64(),
         passed,
     })
+}
+
+/// c(λ) at `bands` (nm): the PROSPECT-D reflectance of a generic green leaf (its defaults).
+///
+/// # Errors
+/// A model failure, in words.
+pub fn diffuse_c(reg: &Registry, bands: &[f64]) -> Result<Vec<f64>, String> {
+    let prospect = reg.get("prospect_d").map_err(|e| e.to_string())?;
+    let pp: Vec<f64> = prospect.params().iter().map(|p| p.default).collect();
+    let pg: Vec<Geometry> = bands
+        .iter()
+        .map(|&w| Geometry {
+            wavelength_nm: w,
+            ..Default::default()
+        })
+        .collect();
+    let mut rt = vec![0.0; 2 * bands.len()];
+    prospect
+        .eval(&pp, &pg, &mut rt)
+        .map_err(|e| e.to_string())?;
+    Ok(rt.chunks(2).map(|v| v[0]).collect())
+}
+
+/// One simulated leaf of species `sp` measured on the thesis mirror plan at `bands` (nm) with
+/// relative noise `noise_rel`: its true σs, the observations and the thesis fit set-up (σs
+/// free in [10, 250] nm, c(λ) per band, the rest held at the truth). `c` is c(λ) per band.
+///
+/// # Errors
+/// A model failure, in words.
+pub fn simulate_leaf(
+    mirror: &std::sync::Arc<dyn cuticle_models::model::Model>,
+    c: &[f64],
+    sp: &Species,
+    bands: &[f64],
+    noise_rel: f64,
+    seed: u64,
+) -> Result<(f64, Vec<Observation>, FitSpec), String> {
+    let names: Vec<&str> = mirror.params().iter().map(|p| p.name).collect();
+    let outs: Vec<&str> = mirror.outputs().iter().map(|o| o.name).collect();
+    let ks = outs.iter().position(|o| *o == "brf_s").ok_or("no brf_s")?;
+    let kp = outs.iter().position(|o| *o == "brf_p").ok_or("no brf_p")?;
+    let angles = mirror_angles_deg();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    // σs ~ N(mean, sd) truncated to the species' range (rejection).
+    let sigma = loop {
+        let z: f64 = StandardNormal.sample(&mut rng);
+        let v = sp.sigma_mean + sp.sigma_sd * z;
+        if (sp.sigma_range.0..=sp.sigma_range.1).contains(&v) {
+            break v;
+        }
+    };
+    let truth = |n: &str| -> f64 {
+        match n {
+            "sigma_nm" => sigma,
+            "thickness_nm" => sp.thickness_nm,
+            _ => mirror
+                .params()
+                .iter()
+                .find(|p| p.name == n)
+                .map_or(f64::NAN, |p| p.default),
+        }
+    };
+    let mut obs = Vec::new();
+    for (b, &wl) in bands.iter().enumerate() {
+        let p: Vec<f64> = names
+            .iter()
+            .map(|n| if *n == "k_l" { c[b] } else { truth(n) })
+            .collect();
+        let geoms: Vec<Geometry> = angles
+            .iter()
+            .map(|&t| Geometry::from_deg(t, t, 180.0, wl))
+            .collect();
+        let mut out = vec![0.0; geoms.len() * outs.len()];
+        mirror
+            .eval(&p, &geoms, &mut out)
+            .map_err(|e| e.to_string())?;
+        for (gi, g) in geoms.iter().enumerate() {
+            for k in [ks, kp] {
+                let y = out[gi * outs.len() + k];
+                let sd = noise_rel * y.abs().max(1e-4);
+                let z: f64 = StandardNormal.sample(&mut rng);
+                obs.push(Observation {
+                    geom: *g,
+                    output: k,
+                    value: y + sd * z,
+                    sigma: sd,
+                });
+            }
+        }
+    }
+    let spec = FitSpec {
+        free: vec!["sigma_nm".into()],
+        per_band: vec!["k_l".into()],
+        fixed: names
+            .iter()
+            .filter(|n| !matches!(**n, "sigma_nm" | "k_l"))
+            .map(|n| (n.to_string(), truth(n)))
+            .collect(),
+        start: vec![("sigma_nm".into(), 30.0), ("k_l".into(), 0.1)],
+        bounds: vec![("sigma_nm".into(), 10.0, 250.0)],
+    };
+    Ok((sigma, obs, spec))
 }
 
 impl Recovery {

@@ -336,6 +336,20 @@ impl SetupArgs {
 
 #[derive(Subcommand)]
 enum StudyCmd {
+    /// Speed versus accuracy of the roughness job: LM at 1/4/12/36 bands, L-BFGS, Nelder–Mead,
+    /// particle swarm and the MCMC median on simulated coffee leaves; writes
+    /// fit_speed_accuracy.csv/.png/.svg.
+    Fit {
+        /// Output folder.
+        #[arg(long, default_value = "fit-study")]
+        out: PathBuf,
+        /// Simulated leaves per method.
+        #[arg(long, default_value_t = 5)]
+        leaves: usize,
+        /// Seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// GHS speed versus accuracy over the thesis BRF cube: every route and knob; writes
     /// ghs_speed_accuracy.csv/.png/.svg.
     Ghs {
@@ -936,6 +950,26 @@ fn run(cli: Cli) -> Result<()> {
                         "selection": sel,
                     }))?
                 ),
+            }
+        }
+        Cmd::Study {
+            what: StudyCmd::Fit { out, leaves, seed },
+        } => {
+            let methods = cuticle::fit_study::Method::all();
+            let (pts, files) = cuticle::fit_study::run(leaves, seed, &methods, &out)
+                .map_err(|e| anyhow::anyhow!(e))?;
+            println!(
+                "{:<32} {:>5} {:>14} {:>12} {:>12} {:>6}",
+                "method", "bands", "median s/leaf", "RMSE nm", "max |err|", "not conv"
+            );
+            for p in &pts {
+                println!(
+                    "{:<32} {:>5} {:>14.5} {:>12.4} {:>12.4} {:>6}",
+                    p.method, p.bands, p.median_seconds, p.rmse_nm, p.max_abs_nm, p.not_converged
+                );
+            }
+            for f in files {
+                println!("  wrote {}", f.display());
             }
         }
         Cmd::Study {
