@@ -183,14 +183,27 @@ impl LctfFileCamera {
             program: program.to_string(),
             message: m,
         };
-        let mut child = Command::new(program)
-            .args(args)
-            .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|e| hook_err(format!("cannot start: {e}")))?;
+        // "Text file busy" (ETXTBSY) means the program file is still open for writing
+        // somewhere — being written, or its descriptor inherited by a process forked meanwhile
+        // (a Linux race of any multithreaded spawner): it clears within milliseconds, so retry
+        // for up to ~1 s before reporting.
+        let mut tries = 0;
+        let mut child = loop {
+            let r = Command::new(program)
+                .args(args)
+                .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn();
+            match r {
+                Err(e) if e.raw_os_error() == Some(libc::ETXTBSY) && tries < 100 => {
+                    tries += 1;
+                    std::thread::sleep(std::time::Duration::from_millis(10));
+                }
+                r => break r.map_err(|e| hook_err(format!("cannot start: {e}")))?,
+            }
+        };
         let mut stderr = child.stderr.take();
         let (tx, rx) = std::sync::mpsc::channel::<String>();
         std::thread::spawn(move || {
