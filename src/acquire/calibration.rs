@@ -1,65 +1,16 @@
 //! The radiometric calibration of a run (`RUN/calibration.toml`): everything (T26) and the
 //! white reference (T5) need. The key-by-key description is in the [module
-//! documentation](super#runcalibrationtoml); this file is the typed form with its checks.
+//! documentation](super#runcalibrationtoml).
 //!
-//! The layout is the one the reduction reads (`src/reduce/run.rs`): every table carries its own
-//! wavelength axis and is interpolated linearly in λ between its nodes (exact at a node, an
-//! error outside); gains and polarizer angles must match exactly.
+//! The types and their rules are the reduction's ([`crate::reduce::Calibration`], one
+//! definition for the file both sides read and write): every table carries its own wavelength
+//! axis and is interpolated linearly in λ between its nodes (exact at a node, an error
+//! outside); gains and polarizer angles must match exactly. This file adds what acquisition
+//! needs: errors naming the key without a source text, the file header, (T26) and plan coverage.
 
-use serde::{Deserialize, Serialize};
+use crate::reduce::run::interp;
+pub use crate::reduce::{Calibration, GainCoefficients, PolarizerCalibration, WhiteReference};
 use std::path::Path;
-
-/// `[[coefficient]]`: C(G, λ) for one gain.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GainCoefficients {
-    /// Camera gain G.
-    pub gain: f64,
-    /// Band centres (nm), strictly increasing.
-    pub wavelength_nm: Vec<f64>,
-    /// C(G, λ) at those bands: radiance per DN rate, W m⁻² sr⁻¹ nm⁻¹ per (DN s⁻¹).
-    pub c: Vec<f64>,
-}
-
-/// `[polarizer]`: the film and the polarizer-axis adjustment.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PolarizerCalibration {
-    /// Band centres (nm) of `transmission`, strictly increasing.
-    pub wavelength_nm: Vec<f64>,
-    /// T(λ): the film's transmittance for unpolarized light, in (0, 1].
-    pub transmission: Vec<f64>,
-    /// Polarizer angles α (deg from the camera's vertical axis), distinct, in [0, 180).
-    pub alpha_deg: Vec<f64>,
-    /// A_adj(α) > 0 at those angles.
-    pub adjust: Vec<f64>,
-}
-
-/// `[white_reference]`: the BaSO₄ plate.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WhiteReference {
-    /// Band centres (nm), strictly increasing.
-    pub wavelength_nm: Vec<f64>,
-    /// ρ_Ba(λ), in (0, 1].
-    pub reflectance: Vec<f64>,
-}
-
-/// The calibration of a run.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Calibration {
-    /// B of (T26) (DN), for frames without a dark frame of their gain and exposure.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dark_level_dn: Option<f64>,
-    /// C(G, λ), one table per gain.
-    pub coefficient: Vec<GainCoefficients>,
-    /// T(λ) and A_adj(α) (needed when frames have a polarizer angle).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub polarizer: Option<PolarizerCalibration>,
-    /// ρ_Ba(λ).
-    pub white_reference: WhiteReference,
-}
 
 /// A calibration that cannot serve a run.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -79,62 +30,6 @@ fn cerr(source: &str, key: &str, message: impl Into<String>) -> CalibrationError
         key: key.to_string(),
         message: message.into(),
     }
-}
-
-/// Linear interpolation on strictly increasing `xs`; exact at a node; `None` outside.
-pub fn interp(xs: &[f64], ys: &[f64], x: f64) -> Option<f64> {
-    let k = xs.partition_point(|&v| v < x);
-    if k < xs.len() && xs[k] == x {
-        return ys.get(k).copied();
-    }
-    if k == 0 || k == xs.len() || ys.len() != xs.len() {
-        return None;
-    }
-    let t = (x - xs[k - 1]) / (xs[k] - xs[k - 1]);
-    Some(ys[k - 1] + t * (ys[k] - ys[k - 1]))
-}
-
-fn check_table(
-    source: &str,
-    table: &str,
-    xs: &[f64],
-    ykey: &str,
-    ys: &[f64],
-    lo: f64,
-    hi: f64,
-) -> Result<(), CalibrationError> {
-    if xs.is_empty() || xs.len() != ys.len() {
-        return Err(cerr(
-            source,
-            &format!("{table}.{ykey}"),
-            format!(
-                "{} values for {} wavelengths; give one per band (at least one)",
-                ys.len(),
-                xs.len()
-            ),
-        ));
-    }
-    for (k, &x) in xs.iter().enumerate() {
-        if !(x.is_finite() && x > 0.0) || (k > 0 && x <= xs[k - 1]) {
-            return Err(cerr(
-                source,
-                &format!("{table}.wavelength_nm"),
-                format!("[{k}] = {x}: wavelengths must be finite, > 0 and strictly increasing"),
-            ));
-        }
-    }
-    if let Some((k, y)) = ys
-        .iter()
-        .enumerate()
-        .find(|(_, y)| !(y.is_finite() && **y > lo && **y <= hi))
-    {
-        return Err(cerr(
-            source,
-            &format!("{table}.{ykey}"),
-            format!("[{k}] = {y} outside ({lo}, {hi}]"),
-        ));
-    }
-    Ok(())
 }
 
 impl Calibration {
@@ -158,7 +53,7 @@ impl Calibration {
 
     /// The TOML text written to `RUN/calibration.toml` (full f64 precision), after a comment
     /// line naming its `source`.
-    pub fn to_toml(&self, source: &str) -> String {
+    pub fn to_toml_with_source(&self, source: &str) -> String {
         let mut s = format!(
             "# Radiometric calibration of this run: {}.\n\
              # (T26) L = C(G,λ)/τe · (DN − B) · A_adj(α) / (2 T(λ)); keys: src/acquire/mod.rs.\n",
@@ -168,76 +63,25 @@ impl Calibration {
         s
     }
 
-    /// Structural checks (the reduction's rules): non-empty tables of equal lengths, strictly
-    /// increasing positive wavelengths, C > 0, T and ρ in (0, 1], distinct gains, distinct
-    /// angles in [0, 180), A_adj > 0, B ≥ 0.
+    /// Structural checks — the reduction's rules ([`Calibration::parse`]): non-empty tables of
+    /// equal lengths, strictly increasing positive wavelengths, C > 0, T and ρ in (0, 1],
+    /// distinct gains, distinct angles in [0, 180), A_adj > 0, B ≥ 0.
     pub fn check(&self, source: &str) -> Result<(), CalibrationError> {
-        if let Some(b) = self.dark_level_dn {
-            if !(b.is_finite() && b >= 0.0) {
-                return Err(cerr(source, "dark_level_dn", format!("{b} must be ≥ 0 DN")));
+        match self.fault() {
+            None => Ok(()),
+            Some(f) => {
+                let key = match (f.table, f.key) {
+                    (Some(t), Some(k)) if t == "coefficient" => {
+                        format!("{t}[{}].{k}", f.occurrence)
+                    }
+                    (Some(t), Some(k)) => format!("{t}.{k}"),
+                    (Some(t), None) => t.to_string(),
+                    (None, Some(k)) => k.to_string(),
+                    (None, None) => "-".into(),
+                };
+                Err(cerr(source, &key, f.message))
             }
         }
-        if self.coefficient.is_empty() {
-            return Err(cerr(source, "coefficient", "no [[coefficient]] table"));
-        }
-        for (i, g) in self.coefficient.iter().enumerate() {
-            let t = format!("coefficient[{i}]");
-            if !(g.gain.is_finite() && g.gain > 0.0) {
-                return Err(cerr(source, &format!("{t}.gain"), "must be > 0"));
-            }
-            if self.coefficient[..i].iter().any(|h| h.gain == g.gain) {
-                return Err(cerr(
-                    source,
-                    &format!("{t}.gain"),
-                    format!("gain {} has two tables", g.gain),
-                ));
-            }
-            check_table(source, &t, &g.wavelength_nm, "c", &g.c, 0.0, f64::INFINITY)?;
-        }
-        if let Some(p) = &self.polarizer {
-            check_table(
-                source,
-                "polarizer",
-                &p.wavelength_nm,
-                "transmission",
-                &p.transmission,
-                0.0,
-                1.0,
-            )?;
-            if p.alpha_deg.is_empty() || p.alpha_deg.len() != p.adjust.len() {
-                return Err(cerr(
-                    source,
-                    "polarizer.adjust",
-                    format!(
-                        "{} values for {} angles of alpha_deg",
-                        p.adjust.len(),
-                        p.alpha_deg.len()
-                    ),
-                ));
-            }
-            for (k, &a) in p.alpha_deg.iter().enumerate() {
-                if !(a.is_finite() && (0.0..180.0).contains(&a)) || p.alpha_deg[..k].contains(&a) {
-                    return Err(cerr(
-                        source,
-                        "polarizer.alpha_deg",
-                        format!("[{k}] = {a}: angles must be distinct, in [0, 180)"),
-                    ));
-                }
-            }
-            if let Some(v) = p.adjust.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
-                return Err(cerr(source, "polarizer.adjust", format!("{v} must be > 0")));
-            }
-        }
-        let w = &self.white_reference;
-        check_table(
-            source,
-            "white_reference",
-            &w.wavelength_nm,
-            "reflectance",
-            &w.reflectance,
-            0.0,
-            1.0,
-        )
     }
 
     /// C(G, λ) for a listed gain, interpolated in λ.
@@ -257,12 +101,6 @@ impl Calibration {
         let p = self.polarizer.as_ref()?;
         let i = p.alpha_deg.iter().position(|&a| a == alpha_deg)?;
         Some(p.adjust[i])
-    }
-
-    /// ρ_Ba(λ), interpolated.
-    pub fn white_reflectance(&self, wavelength_nm: f64) -> Option<f64> {
-        let w = &self.white_reference;
-        interp(&w.wavelength_nm, &w.reflectance, wavelength_nm)
     }
 
     /// Radiance by (T26): L(λ, α) = C(G,λ)/τe · (DN − B) · A_adj(α) / (2 T(λ)), in
@@ -312,7 +150,7 @@ impl Calibration {
                     format!("no T(λ) at the plan's band {w} nm"),
                 ));
             }
-            if self.white_reflectance(w).is_none() {
+            if self.white_reflectance(w).is_err() {
                 return Err(cerr(
                     source,
                     "white_reference.wavelength_nm",
@@ -361,7 +199,7 @@ mod tests {
     #[test]
     fn calibration_toml_round_trips_exactly() {
         let c = sample();
-        let text = c.to_toml("test");
+        let text = c.to_toml_with_source("test");
         let d = Calibration::from_toml(&text, "c.toml").unwrap();
         assert_eq!(c, d);
         assert!(text.contains("[[coefficient]]") && text.contains("[polarizer]"));
@@ -371,7 +209,7 @@ mod tests {
     #[test]
     fn calibration_rejects_unknown_keys_and_bad_tables() {
         let text = sample()
-            .to_toml("t")
+            .to_toml_with_source("t")
             .replace("dark_level_dn", "dark_levl_dn");
         let e = Calibration::from_toml(&text, "c.toml").unwrap_err();
         assert!(e.to_string().contains("dark_levl_dn"), "{e}");

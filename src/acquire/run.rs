@@ -533,7 +533,7 @@ impl RunFiles {
         let csv_path = out.join("frames.csv");
         let journal_path = out.join("journal.jsonl");
         let run_text = run_toml_text(plan);
-        let cal_text = cal.to_toml(cal_source);
+        let cal_text = cal.to_toml_with_source(cal_source);
         let plan_text = plan.to_toml();
         let fixed = [
             ("run.toml", &run_text),

@@ -102,7 +102,7 @@
 mod dhrf;
 mod frame;
 mod radiometry;
-mod run;
+pub(crate) mod run;
 mod stats;
 
 pub use dhrf::{dhrf, DhrfOptions, DhrfResult, DhrfValue};

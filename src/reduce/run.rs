@@ -351,13 +351,24 @@ pub struct Calibration {
     pub white_reference: WhiteReference,
 }
 
-/// Linear interpolation on strictly increasing `xs`; exact at nodes; `None` outside.
+/// Where a [`Calibration`] breaks its rules: the TOML table (None: top level) and its
+/// occurrence, the key (None: the file as a whole) and the message.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct CalibrationFault {
+    pub(crate) table: Option<&'static str>,
+    pub(crate) occurrence: usize,
+    pub(crate) key: Option<&'static str>,
+    pub(crate) message: String,
+}
+
+/// Linear interpolation on strictly increasing `xs`; exact at nodes; `None` outside (or when
+/// the table's lengths differ).
 pub(crate) fn interp(xs: &[f64], ys: &[f64], x: f64) -> Option<f64> {
     let k = xs.partition_point(|&v| v < x);
     if k < xs.len() && xs[k] == x {
-        return Some(ys[k]);
+        return ys.get(k).copied();
     }
-    if k == 0 || k == xs.len() {
+    if k == 0 || k == xs.len() || ys.len() != xs.len() {
         return None;
     }
     let t = (x - xs[k - 1]) / (xs[k] - xs[k - 1]);
@@ -373,31 +384,56 @@ impl Calibration {
     /// negative dark level.
     pub fn parse(text: &str, source: &str) -> Result<Calibration, ReduceError> {
         let c: Calibration = toml_parse(text, source, "calibration.toml")?;
-        let at = |t: Option<&str>, occ: usize, key: &str| key_location(text, source, t, occ, key);
-        let table = |t: &str,
+        c.fault().map_or(Ok(c), |f| {
+            let loc = match f.key {
+                Some(key) => key_location(text, source, f.table, f.occurrence, key),
+                None => Location::whole(source),
+            };
+            Err(config_err(loc, f.message))
+        })
+    }
+
+    /// The first violation of the rules of [`Calibration::parse`] in this value, if any (the
+    /// one check behind both the reduction's located errors and the acquisition's
+    /// [`crate::acquire::CalibrationError`]).
+    pub(crate) fn fault(&self) -> Option<CalibrationFault> {
+        let fault =
+            |table: Option<&'static str>, occurrence: usize, key: &'static str, m: String| {
+                Some(CalibrationFault {
+                    table,
+                    occurrence,
+                    key: Some(key),
+                    message: m,
+                })
+            };
+        let table = |t: &'static str,
                      occ: usize,
-                     xk: &str,
+                     xk: &'static str,
                      xs: &[f64],
-                     yk: &str,
+                     yk: &'static str,
                      ys: &[f64],
                      lo: f64,
                      hi: f64| {
             if xs.is_empty() || xs.len() != ys.len() {
-                return Err(config_err(
-                    at(Some(t), occ, yk),
+                return fault(
+                    Some(t),
+                    occ,
+                    yk,
                     format!(
                         "`{yk}` has {} values and `{xk}` {}; give one per band (at least one)",
                         ys.len(),
                         xs.len()
                     ),
-                ));
+                );
             }
             for (k, &x) in xs.iter().enumerate() {
                 if !(x.is_finite() && x > 0.0) || (k > 0 && x <= xs[k - 1]) {
-                    return Err(config_err(
-                        at(Some(t), occ, xk),
+                    return fault(
+                        Some(t),
+                        occ,
+                        xk,
                         format!("`{xk}`[{k}] = {x}: wavelengths must be finite, > 0 and strictly increasing"),
-                    ));
+                    );
                 }
             }
             for (k, &y) in ys.iter().enumerate() {
@@ -407,34 +443,42 @@ impl Calibration {
                     } else {
                         format!("> {lo}")
                     };
-                    return Err(config_err(
-                        at(Some(t), occ, yk),
+                    return fault(
+                        Some(t),
+                        occ,
+                        yk,
                         format!("`{yk}`[{k}] = {y} must be finite and {range}"),
-                    ));
+                    );
                 }
             }
-            Ok(())
+            None
         };
-        if c.coefficient.is_empty() {
-            return Err(config_err(
-                Location::whole(source),
-                "no [[coefficient]] table; give C(G, λ) for each gain used".into(),
-            ));
+        if self.coefficient.is_empty() {
+            return Some(CalibrationFault {
+                table: None,
+                occurrence: 0,
+                key: None,
+                message: "no [[coefficient]] table; give C(G, λ) for each gain used".into(),
+            });
         }
-        for (k, g) in c.coefficient.iter().enumerate() {
+        for (k, g) in self.coefficient.iter().enumerate() {
             if !(g.gain.is_finite() && g.gain > 0.0) {
-                return Err(config_err(
-                    at(Some("coefficient"), k, "gain"),
+                return fault(
+                    Some("coefficient"),
+                    k,
+                    "gain",
                     format!("gain = {} must be > 0", g.gain),
-                ));
+                );
             }
-            if c.coefficient[..k].iter().any(|o| o.gain == g.gain) {
-                return Err(config_err(
-                    at(Some("coefficient"), k, "gain"),
+            if self.coefficient[..k].iter().any(|o| o.gain == g.gain) {
+                return fault(
+                    Some("coefficient"),
+                    k,
+                    "gain",
                     format!("gain {} has two [[coefficient]] tables; keep one", g.gain),
-                ));
+                );
             }
-            table(
+            let f = table(
                 "coefficient",
                 k,
                 "wavelength_nm",
@@ -443,10 +487,13 @@ impl Calibration {
                 &g.c,
                 0.0,
                 f64::INFINITY,
-            )?;
+            );
+            if f.is_some() {
+                return f;
+            }
         }
-        if let Some(p) = &c.polarizer {
-            table(
+        if let Some(p) = &self.polarizer {
+            let f = table(
                 "polarizer",
                 0,
                 "wavelength_nm",
@@ -455,36 +502,45 @@ impl Calibration {
                 &p.transmission,
                 0.0,
                 1.0,
-            )?;
+            );
+            if f.is_some() {
+                return f;
+            }
             if p.alpha_deg.is_empty() || p.alpha_deg.len() != p.adjust.len() {
-                return Err(config_err(
-                    at(Some("polarizer"), 0, "adjust"),
+                return fault(
+                    Some("polarizer"),
+                    0,
+                    "adjust",
                     format!(
                         "`adjust` has {} values and `alpha_deg` {}; give one per angle",
                         p.adjust.len(),
                         p.alpha_deg.len()
                     ),
-                ));
+                );
             }
             for (k, &a) in p.alpha_deg.iter().enumerate() {
                 if !(a.is_finite() && (0.0..180.0).contains(&a)) || p.alpha_deg[..k].contains(&a) {
-                    return Err(config_err(
-                        at(Some("polarizer"), 0, "alpha_deg"),
+                    return fault(
+                        Some("polarizer"),
+                        0,
+                        "alpha_deg",
                         format!("alpha_deg[{k}] = {a}: angles must be distinct, in [0, 180)"),
-                    ));
+                    );
                 }
             }
             for (k, &v) in p.adjust.iter().enumerate() {
                 if !(v.is_finite() && v > 0.0) {
-                    return Err(config_err(
-                        at(Some("polarizer"), 0, "adjust"),
+                    return fault(
+                        Some("polarizer"),
+                        0,
+                        "adjust",
                         format!("adjust[{k}] = {v} must be > 0"),
-                    ));
+                    );
                 }
             }
         }
-        let w = &c.white_reference;
-        table(
+        let w = &self.white_reference;
+        let f = table(
             "white_reference",
             0,
             "wavelength_nm",
@@ -493,16 +549,21 @@ impl Calibration {
             &w.reflectance,
             0.0,
             1.0,
-        )?;
-        if let Some(b) = c.dark_level_dn {
+        );
+        if f.is_some() {
+            return f;
+        }
+        if let Some(b) = self.dark_level_dn {
             if !(b.is_finite() && b >= 0.0) {
-                return Err(config_err(
-                    at(None, 0, "dark_level_dn"),
+                return fault(
+                    None,
+                    0,
+                    "dark_level_dn",
                     format!("dark_level_dn = {b} must be finite and ≥ 0"),
-                ));
+                );
             }
         }
-        Ok(c)
+        None
     }
 
     /// C(G, λ).
