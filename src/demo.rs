@@ -87,14 +87,10 @@ pub struct DemoSummary {
 #[error("{0}")]
 pub struct DemoError(pub String);
 
+/// [`crate::data::write_atomic`] with the demo's error.
 fn write_atomic(path: &Path, text: &str) -> Result<(), DemoError> {
-    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
-    std::fs::write(&tmp, text)
-        .map_err(|e| DemoError(format!("cannot write `{}`: {e}", tmp.display())))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        DemoError(format!("cannot move output into `{}`: {e}", path.display()))
-    })
+    crate::data::write_atomic(path, text.as_bytes())
+        .map_err(|e| DemoError(format!("cannot write `{}`: {e}", path.display())))
 }
 
 /// Run the demo.

@@ -180,12 +180,7 @@ pub fn run(
         ));
     }
     let path = out_dir.join("fit_speed_accuracy.csv");
-    let tmp = out_dir.join(format!(
-        ".fit_speed_accuracy.csv.tmp-{}",
-        std::process::id()
-    ));
-    std::fs::write(&tmp, csv)
-        .and_then(|()| std::fs::rename(&tmp, &path))
+    crate::data::write_atomic(&path, csv.as_bytes())
         .map_err(|e| format!("`{}`: {e}", path.display()))?;
     let mut files = vec![path];
     #[cfg(feature = "plot")]

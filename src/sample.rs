@@ -330,19 +330,9 @@ impl ChainFiles {
     }
 }
 
-/// Write `bytes` to `path` through a temp file in the same folder and a rename.
+/// [`crate::data::write_atomic`] with the chain-file error.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SampleError> {
-    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
-    let res = (|| -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if res.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    res.map_err(|e| ChainFiles::chain_err(path, e))
+    crate::data::write_atomic(path, bytes).map_err(|e| ChainFiles::chain_err(path, e))
 }
 
 /// Read a saved run: the state and the chain rows up to its step (positions and log

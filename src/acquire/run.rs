@@ -454,12 +454,9 @@ fn content(text: &str) -> String {
         .join("\n")
 }
 
+/// [`crate::data::write_atomic`] with the acquisition's error.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AcquisitionError> {
-    let tmp = path.with_extension("tmp");
-    let mut f = File::create(&tmp).map_err(|e| io_err(&tmp, e))?;
-    f.write_all(bytes).map_err(|e| io_err(&tmp, e))?;
-    f.sync_all().map_err(|e| io_err(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| io_err(path, e))
+    crate::data::write_atomic(path, bytes).map_err(|e| io_err(path, e))
 }
 
 fn sync_dir(dir: &Path) -> Result<(), AcquisitionError> {
