@@ -297,6 +297,32 @@ fn missing_text(m: &lm::MissingStderr) -> String {
     }
 }
 
+/// The fit problem of `spec` (roles and narrowed bounds) on `obs`, shared by every job.
+///
+/// # Errors
+/// Unknown names, contradictory options, bad bounds or observations.
+pub fn problem(
+    model: Arc<dyn Model>,
+    obs: Vec<Observation>,
+    spec: &FitSpec,
+) -> Result<FitProblem, FitError> {
+    let r = roles(model.as_ref(), spec)?;
+    let mut prob = FitProblem::new(model, obs, r)?;
+    for (n, lo, hi) in &spec.bounds {
+        prob.set_bounds(n, *lo, *hi)?;
+    }
+    Ok(prob)
+}
+
+/// The model at `x` for each observation of `prob` (NaN everywhere if it cannot be evaluated).
+fn predictions(prob: &FitProblem, x: &[f64]) -> Vec<f64> {
+    let mut predicted = vec![f64::NAN; prob.observations().len()];
+    if prob.predict(x, &mut predicted).is_err() {
+        predicted.fill(f64::NAN);
+    }
+    predicted
+}
+
 /// Fit `model` to `obs` with the bounded LM solver.
 ///
 /// # Errors
@@ -307,12 +333,8 @@ pub fn fit_lm(
     obs: Vec<Observation>,
     spec: &FitSpec,
 ) -> Result<FitSummary, FitError> {
-    let r = roles(model.as_ref(), spec)?;
     let n_obs = obs.len();
-    let mut prob = FitProblem::new(model.clone(), obs, r)?;
-    for (n, lo, hi) in &spec.bounds {
-        prob.set_bounds(n, *lo, *hi)?;
-    }
+    let prob = problem(model.clone(), obs, spec)?;
     let bounds = lm::Bounds::new(prob.lower().to_vec(), prob.upper().to_vec());
     let t0 = std::time::Instant::now();
     let rep = lm::solve(&prob, prob.start(), &bounds, &LmSettings::default())
@@ -357,10 +379,7 @@ pub fn fit_lm(
             ));
         }
     }
-    let mut predicted = vec![f64::NAN; n_obs];
-    if prob.predict(&rep.x, &mut predicted).is_err() {
-        predicted.fill(f64::NAN);
-    }
+    let predicted = predictions(&prob, &rep.x);
     Ok(FitSummary {
         predicted,
         model: model.id().to_string(),
@@ -399,12 +418,8 @@ pub fn fit_other(
 ) -> Result<FitSummary, FitError> {
     use crate::problem::Objective;
     use crate::solve::other::{minimize, OtherSettings, OtherTermination};
-    let r = roles(model.as_ref(), spec)?;
     let n_obs = obs.len();
-    let mut prob = FitProblem::new(model.clone(), obs, r)?;
-    for (n, lo, hi) in &spec.bounds {
-        prob.set_bounds(n, *lo, *hi)?;
-    }
+    let prob = problem(model.clone(), obs, spec)?;
     let obj = Objective::new(prob);
     // The swarm's iterations cost one evaluation per particle: 1000 of them (40,000
     // evaluations) is its budget here; the others keep the default cap.
@@ -447,10 +462,7 @@ pub fn fit_other(
             }
         })
         .collect();
-    let mut predicted = vec![f64::NAN; n_obs];
-    if obj.problem().predict(&rep.x, &mut predicted).is_err() {
-        predicted.fill(f64::NAN);
-    }
+    let predicted = predictions(obj.problem(), &rep.x);
     // The LM report slot carries the LM's view of the same point (no iterations), so the
     // report has one shape for every solver.
     let lm_view = lm::solve(

@@ -22,8 +22,8 @@
 //! `tau_factor`·τ and τ changed by less than 1 % since the previous check (emcee's recipe, τ
 //! measured on the chain after its first 10 %). Burn-in is 2τ (at least 10 %) unless given.
 
-use crate::fit::{roles, FitError, FitSpec};
-use crate::problem::{FitProblem, Objective, ObjectiveError, Observation, Prior};
+use crate::fit::{problem, FitError, FitSpec};
+use crate::problem::{Objective, ObjectiveError, Observation, Prior};
 use crate::solve::lm::{BoundState, LmSettings};
 use crate::solve::mcmc::diagnostics::{autocorr_time, quantile, summarize, RHAT_LIMIT};
 use crate::solve::mcmc::{Draws, EnsembleConfig, EnsembleSampler, EnsembleState, McmcError};
@@ -440,12 +440,7 @@ pub fn sample(
     spec: &SampleSpec,
 ) -> Result<SampleReport, SampleError> {
     let t0 = std::time::Instant::now();
-    let r = roles(model.as_ref(), &spec.fit)?;
-    let mut prob = FitProblem::new(model.clone(), obs, r).map_err(FitError::from)?;
-    for (n, lo, hi) in &spec.fit.bounds {
-        prob.set_bounds(n, *lo, *hi).map_err(FitError::from)?;
-    }
-    let mut obj = Objective::new(prob);
+    let mut obj = Objective::new(problem(model.clone(), obs, &spec.fit)?);
     for (name, prior) in &spec.priors {
         obj = obj.with_prior(name, *prior)?;
     }
