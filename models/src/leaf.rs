@@ -285,10 +285,24 @@ impl LambertianCuticle {
     ) -> Result<(), ModelError> {
         check_shapes(self.id(), p, LC_PARAMS.len(), geoms, out, LC_OUTPUTS.len())?;
         let (c, n_w0, slope, d, n_sub) = (p[0], p[1], p[2], p[3], p[4]);
+        // Without dispersion or film the Fresnel pairs depend on the angle only: the last ones
+        // are kept while θi (θr) repeats, as it does across the bands of a cube.
+        let lambda_free = wax_is_lambda_free(slope, d);
+        let mut last_i: Option<(u64, (T, T))> = None;
+        let mut last_r: Option<(u64, (T, T))> = None;
         for (g, o) in geoms.iter().zip(out.chunks_exact_mut(LC_OUTPUTS.len())) {
             let n_w = wax_index(n_w0, slope, g.wavelength_nm);
-            let (rsi, rpi) = surface_reflectance(n_w, d, n_sub, T::cst(g.theta_i), g.wavelength_nm);
-            let (rsr, rpr) = surface_reflectance(n_w, d, n_sub, T::cst(g.theta_r), g.wavelength_nm);
+            let at = |theta: f64, last: &mut Option<(u64, (T, T))>| match *last {
+                Some((k, v)) if lambda_free && k == theta.to_bits() => v,
+                _ => {
+                    let v = surface_reflectance(n_w, d, n_sub, T::cst(theta), g.wavelength_nm);
+                    *last = Some((theta.to_bits(), v));
+                    v
+                }
+            };
+            let (rsi, rpi) = at(g.theta_i, &mut last_i);
+            let (rsr, rpr) = at(g.theta_r, &mut last_r);
+
             let kl = c * (T::cst(1.0) - (rsi + rpi) * 0.5);
             let (ts, tp) = (T::cst(1.0) - rsr, T::cst(1.0) - rpr);
             let (s, pp) = (kl * ts, kl * tp);
@@ -662,6 +676,46 @@ const GP_OUTPUTS: &[OutputSpec] = outputs_with!(
 #[derive(Clone, Copy, Debug, Default)]
 pub struct GhsPol;
 
+/// Whether the wax surface's Fresnel pair is the same at every wavelength for one angle: no
+/// dispersion (slope exactly 0, in its derivative part too) and no film (d ≤ 0 selects the
+/// bare interface in [`surface_reflectance`]). Then per-angle values may be kept across bands.
+#[inline]
+fn wax_is_lambda_free<T: Real>(slope: T, thickness_nm: T) -> bool {
+    slope.re() == 0.0 && slope.eps() == 0.0 && thickness_nm.re() <= 0.0
+}
+
+/// The trigonometry of one (θi, θr, φ) for [`GhsPol`]: γs = cos θr, the specular distance ρ,
+/// cos 2θa of the facet, the Stokes rotation (cos 2η, sin 2η) and, where λ-free, the facet's
+/// Fresnel pair.
+struct ViewTrig<T> {
+    key: [u64; 3],
+    cr: f64,
+    rho: f64,
+    cos2a: f64,
+    c2: f64,
+    s2: f64,
+    facet: Option<(T, T)>,
+}
+
+impl<T: Real> ViewTrig<T> {
+    fn new(key: [u64; 3], g: &Geometry) -> Self {
+        let (si, ci) = g.theta_i.sin_cos();
+        let (sr, cr) = g.theta_r.sin_cos();
+        let (sp, cp) = g.phi.sin_cos();
+        let (da, db) = (sr * cp + si, sr * sp);
+        let (c2, s2) = polarization::facet_rotation_trig([si, ci], [sr, cr], [sp, cp]);
+        Self {
+            key,
+            cr,
+            rho: (da * da + db * db).sqrt(),
+            cos2a: (ci * cr + si * sr * cp).clamp(-1.0, 1.0),
+            c2,
+            s2,
+            facet: None,
+        }
+    }
+}
+
 impl GhsPol {
     fn eval_t<T: Real>(
         &self,
@@ -676,6 +730,8 @@ impl GhsPol {
         let mut index: HashMap<(u64, u64), usize> = HashMap::new();
         let mut cache: Vec<(ghs::GhsIncidence<T>, T, T)> = Vec::new();
         let mut last: Option<((u64, u64), usize)> = None;
+        let mut angles: Option<ViewTrig<T>> = None;
+        let lambda_free = wax_is_lambda_free(slope, d);
         for (g, o) in geoms.iter().zip(out.chunks_exact_mut(GP_OUTPUTS.len())) {
             let key = (g.wavelength_nm.to_bits(), g.theta_i.to_bits());
             let idx = match last {
@@ -701,28 +757,34 @@ impl GhsPol {
             };
             last = Some((key, idx));
             let (inc, f_i, n_w) = &cache[idx];
-            // One set of sines and cosines for the lobe, the facet angle and the rotation.
-            let (si, ci) = g.theta_i.sin_cos();
-            let (sr, cr) = g.theta_r.sin_cos();
-            let (sp, cp) = g.phi.sin_cos();
-            let rho = {
-                let (da, db) = (sr * cp + si, sr * sp);
-                (da * da + db * db).sqrt()
-            };
-            let asf = inc.asf_at(cr, rho);
+            // One set of sines and cosines for the lobe, the facet angle and the rotation, kept
+            // while (θi, θr, φ) repeat (cubes list the bands of one direction together).
+            let akey = [g.theta_i.to_bits(), g.theta_r.to_bits(), g.phi.to_bits()];
+            if angles.as_ref().is_none_or(|a| a.key != akey) {
+                angles = Some(ViewTrig::new(akey, g));
+            }
+            let ang = angles.as_mut().expect("set above");
+            let asf = inc.asf_at(ang.cr, ang.rho);
             let i = *f_i * asf * PI;
-            // Polarization of the facet mapping the source to the view: cos 2θa = ωi·ωr.
-            let cos2a = (ci * cr + si * sr * cp).clamp(-1.0, 1.0);
-            let (rs, rp) = surface_reflectance_half_angle(*n_w, d, n_sub, cos2a, g.wavelength_nm);
+            // Polarization of the facet mapping the source to the view: cos 2θa = ωi·ωr. The
+            // facet's Fresnel pair depends on λ only through n_w(λ) and a film: without either
+            // it is kept with the angles.
+            let (rs, rp) = match ang.facet {
+                Some(f) if lambda_free => f,
+                _ => {
+                    let f =
+                        surface_reflectance_half_angle(*n_w, d, n_sub, ang.cos2a, g.wavelength_nm);
+                    ang.facet = Some(f);
+                    f
+                }
+            };
             let den = rs + rp;
             let q_spec = if den.re() > 0.0 {
                 (rs - rp) / den
             } else {
                 T::cst(0.0)
             };
-            let c = |v: f64| T::cst(v);
-            let (c2, s2) =
-                polarization::facet_rotation_trig([c(si), c(ci)], [c(sr), c(cr)], [c(sp), c(cp)]);
+            let (c2, s2) = (T::cst(ang.c2), T::cst(ang.s2));
             let qf = -(q_spec * i);
             let (q, u) = (qf * c2, qf * s2);
             channels(o, i - q, i + q, q, u, q_spec * i);
@@ -932,6 +994,70 @@ mod tests {
             .check_geometry(&g(10.0, 10.0, 0.0, 300.0))
             .unwrap_err();
         assert!(e.to_string().contains("wavelength_nm"), "{e}");
+    }
+
+    #[test]
+    fn ghs_pol_and_lambertian_cuticle_band_caches_change_nothing() {
+        // Values kept across the bands of one direction (trigonometry; λ-free Fresnel pairs) give
+        // bit for bit what a one-geometry evaluation gives, with and without dispersion or film.
+        let mut gs = Vec::new();
+        for ti in [0.0, 36.0] {
+            for phi in [10.0, 180.0] {
+                for tr in [12.0, 54.0] {
+                    for wl in [460.0, 550.0, 780.0] {
+                        gs.push(g(ti, tr, phi, wl));
+                    }
+                }
+            }
+        }
+        // GhsPol: σ, lc, n_w, slope, d, n_sub.
+        for p in [
+            [60.0, 1200.0, 1.5, 0.0, 0.0, 1.415],
+            [60.0, 1200.0, 1.5, 0.02, 0.0, 1.415],
+            [60.0, 1200.0, 1.5, 0.0, 400.0, 1.415],
+        ] {
+            let n = GP_OUTPUTS.len();
+            let mut all = vec![0.0; gs.len() * n];
+            GhsPol.eval(&p, &gs, &mut all).unwrap();
+            for (k, geo) in gs.iter().enumerate() {
+                let mut one = vec![0.0; n];
+                GhsPol
+                    .eval(&p, std::slice::from_ref(geo), &mut one)
+                    .unwrap();
+                assert_eq!(&all[k * n..(k + 1) * n], &one[..], "ghs_pol {p:?} at {k}");
+            }
+        }
+        // LambertianCuticle: c, n_w, slope, d, n_sub.
+        for p in [
+            [0.4, 1.5, 0.0, 0.0, 1.415],
+            [0.4, 1.5, 0.02, 0.0, 1.415],
+            [0.4, 1.5, 0.0, 400.0, 1.415],
+        ] {
+            let n = LC_OUTPUTS.len();
+            let mut all = vec![0.0; gs.len() * n];
+            LambertianCuticle.eval(&p, &gs, &mut all).unwrap();
+            for (k, geo) in gs.iter().enumerate() {
+                let mut one = vec![0.0; n];
+                LambertianCuticle
+                    .eval(&p, std::slice::from_ref(geo), &mut one)
+                    .unwrap();
+                assert_eq!(&all[k * n..(k + 1) * n], &one[..], "cuticle {p:?} at {k}");
+            }
+        }
+        // The dispersion slope's derivative disables the cache even where the slope is 0.
+        let p = [60.0, 1200.0, 1.5, 0.0, 0.0, 1.415];
+        let rows = gs.len() * GP_OUTPUTS.len();
+        let (mut v, mut jac) = (vec![0.0; rows], vec![0.0; rows * p.len()]);
+        eval_with_jacobian(&GhsPol, &p, &gs, &mut v, &mut jac).unwrap();
+        let fd = finite_difference_jacobian(&GhsPol, &p, &gs, 1e-6).unwrap();
+        let col = 3; // n_w_slope
+        for r in 0..jac.len() / p.len() {
+            let (a, b) = (jac[r * p.len() + col], fd[r * p.len() + col]);
+            assert!(
+                (a - b).abs() <= 1e-5 * b.abs().max(1e-3),
+                "row {r}: {a} vs {b}"
+            );
+        }
     }
 
     #[test]

@@ -202,7 +202,7 @@ impl Ring {
 }
 
 /// Initial breakpoints, in peak widths either side of the specular radius.
-const RADIAL_BREAKS: [f64; 4] = [1.0, 3.0, 8.0, 20.0];
+const RADIAL_BREAKS: [f64; 3] = [2.0, 6.0, 20.0];
 
 /// A first guess of J: E(a_i²) times the part of a unit-mass Gaussian of the peak width that
 /// falls on the unit disc (≈ π² l̂c² when the peak is much wider than the disc).

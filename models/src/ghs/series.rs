@@ -114,8 +114,59 @@ fn log_ratio(ln_a2: f64, q: f64, m: f64) -> f64 {
     ln_a2 - 2.0 * (m + 1.0).ln() + m.ln() + q / (m * (m + 1.0))
 }
 
+/// Size of the table of ln k and ln k! (k < `LN_TABLE`).
+const LN_TABLE: usize = 64;
+
+/// ln k and ln k! for 0 ≤ k < [`LN_TABLE`] (ln 0 stored as −∞, never read), computed once with
+/// std's `ln` and [`ln_factorial`], so table and direct values are the same numbers.
+struct LnTable {
+    ln: [f64; LN_TABLE],
+    ln_fact: [f64; LN_TABLE],
+}
+
+fn ln_table() -> &'static LnTable {
+    static TABLE: std::sync::OnceLock<LnTable> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let mut t = LnTable {
+            ln: [f64::NEG_INFINITY; LN_TABLE],
+            ln_fact: [0.0; LN_TABLE],
+        };
+        for k in 1..LN_TABLE {
+            t.ln[k] = (k as f64).ln();
+            t.ln_fact[k] = ln_factorial(k);
+        }
+        t
+    })
+}
+
 /// Index of the largest term t_m (m ≥ 1) of the log-concave sequence.
-fn peak_index(ln_a2: f64, q: f64) -> usize {
+///
+/// Near a² (the peak at q = 0) it walks the integers with ln k from [`ln_table`] — no logarithm
+/// per step, where the bisection below takes two per step (it dominated the cost of Ŝ); the
+/// bisection remains for peaks beyond the table or far from a².
+fn peak_index(a2: f64, ln_a2: f64, q: f64) -> usize {
+    let t = ln_table();
+    // The same ratio as `log_ratio` at integer m < LN_TABLE − 1 (identical values).
+    let lr = |m: usize| ln_a2 - 2.0 * t.ln[m + 1] + t.ln[m] + q / (m as f64 * (m as f64 + 1.0));
+    if a2 < (LN_TABLE - 2) as f64 {
+        let mut m = (a2 as usize).max(1);
+        let mut steps = 0;
+        while m > 1 && lr(m - 1) < 0.0 {
+            m -= 1;
+        }
+        while m + 1 < LN_TABLE - 1 && steps < 48 && lr(m) > 0.0 {
+            m += 1;
+            steps += 1;
+        }
+        if lr(m) <= 0.0 {
+            return m;
+        }
+    }
+    peak_index_bisect(ln_a2, q)
+}
+
+/// [`peak_index`] by bracketing and bisection of the continuous log ratio (any size).
+fn peak_index_bisect(ln_a2: f64, q: f64) -> usize {
     if log_ratio(ln_a2, q, 1.0) <= 0.0 {
         return 1;
     }
@@ -178,10 +229,17 @@ pub fn s_hat(a2: f64, lc_hat: f64, rho: f64, rtol: f64, derivs: bool) -> SeriesV
         };
     }
     let ln_a2 = a2.ln();
-    let m0 = peak_index(ln_a2, q);
+    let m0 = peak_index(a2, ln_a2, q);
     let mf = m0 as f64;
-    // ln t_m = ln Poisson(m; a²) − ln a² + ln(π l̂c²/m) − q/m, each part of moderate size.
-    let ln_t0 = ln_poisson(m0, a2) - ln_a2 + (pl2 / mf).ln() - q / mf;
+    // ln t_m = ln Poisson(m; a²) − ln a² + ln(π l̂c²/m) − q/m, each part of moderate size. For
+    // m ≤ 15 ln Poisson = −a² + m ln a² − ln m! directly (no more cancellation than Loader's
+    // form has there, and no logarithm beyond ln a²).
+    let ln_t0 = if m0 <= 15 {
+        let t = ln_table();
+        -a2 + (mf - 1.0) * ln_a2 - t.ln_fact[m0] + pl2.ln() - t.ln[m0] - q / mf
+    } else {
+        ln_poisson(m0, a2) - ln_a2 + (pl2 / mf).ln() - q / mf
+    };
     if ln_t0 < -745.0 - (m0 as f64 + 40.0).ln() {
         return SeriesValue {
             value: 0.0,
@@ -373,6 +431,31 @@ mod tests {
                 "d/dlc {} vs {fl}",
                 v.d_lc_hat
             );
+        }
+    }
+
+    #[test]
+    fn ghs_series_peak_walk_matches_bisection() {
+        // The table walk and the bisection find the same peak (ties aside: the ratio is then
+        // exactly 1 and both terms are the largest), over a² and q from tiny to beyond the table.
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut u = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..20_000 {
+            let a2 = 10f64.powf(-4.0 + 7.0 * u());
+            let q = if u() < 0.2 {
+                0.0
+            } else {
+                10f64.powf(-3.0 + 8.0 * u())
+            };
+            let ln_a2 = a2.ln();
+            let (w, b) = (peak_index(a2, ln_a2, q), peak_index_bisect(ln_a2, q));
+            let tie = w.abs_diff(b) == 1 && log_ratio(ln_a2, q, w.min(b) as f64) == 0.0;
+            assert!(w == b || tie, "a² = {a2}, q = {q}: walk {w}, bisection {b}");
         }
     }
 

@@ -96,7 +96,6 @@ mod table;
 #[cfg(test)]
 mod tests;
 
-use crate::forward_eval;
 use crate::model::{
     check_ranges, check_shapes, Capabilities, Geometry, Input, Model, ModelError, OutputSpec,
     ParamSpec,
@@ -1082,6 +1081,44 @@ impl ProspectD {
     }
 }
 
+impl ProspectD {
+    /// The f64 evaluation through [`spectrum`] when the geometries are many whole-nm bands
+    /// (a measured spectrum): one vectorised 2101-band pass, then a pick per geometry. `None`
+    /// (use the per-band path) for few geometries, a wavelength between table rows or out of
+    /// range, or parameters [`spectrum`] refuses — so errors and edge cases are the per-band
+    /// path's. The values agree with it to a few ulps (its ln/exp are the fast ones).
+    fn eval_fast(&self, p: &[f64], geoms: &[Geometry], out: &mut [f64]) -> Option<()> {
+        /// Below this many geometries the per-band path is as fast (a full spectrum is ~30 µs).
+        const MIN_GEOMS: usize = 200;
+        if geoms.len() < MIN_GEOMS || out.len() != 2 * geoms.len() {
+            return None;
+        }
+        let params = ProspectParams::from_slice(p).ok()?;
+        thread_local! {
+            static BUF: std::cell::RefCell<(Vec<f64>, Vec<f64>)> =
+                std::cell::RefCell::new((vec![0.0; N_BANDS], vec![0.0; N_BANDS]));
+        }
+        BUF.with(|b| {
+            let (r, t) = &mut *b.borrow_mut();
+            // Indices first, so a refused wavelength costs no spectrum.
+            let mut idx = Vec::with_capacity(geoms.len());
+            for g in geoms {
+                let x = g.wavelength_nm - WAVELENGTH_MIN_NM;
+                if !(x >= 0.0 && x.fract() == 0.0 && (x as usize) < N_BANDS) {
+                    return None;
+                }
+                idx.push(x as usize);
+            }
+            spectrum(&params, r, t).ok()?;
+            for (o, &i) in out.chunks_exact_mut(2).zip(&idx) {
+                o[0] = r[i];
+                o[1] = t[i];
+            }
+            Some(())
+        })
+    }
+}
+
 impl Model for ProspectD {
     fn id(&self) -> &'static str {
         ID
@@ -1138,5 +1175,18 @@ impl Model for ProspectD {
             Err(wavelength_error(g.wavelength_nm))
         }
     }
-    forward_eval!();
+    fn eval(&self, p: &[f64], geoms: &[Geometry], out: &mut [f64]) -> Result<(), ModelError> {
+        match self.eval_fast(p, geoms, out) {
+            Some(()) => Ok(()),
+            None => self.eval_t(p, geoms, out),
+        }
+    }
+    fn eval_dual(
+        &self,
+        p: &[crate::scalar::Dual],
+        geoms: &[Geometry],
+        out: &mut [crate::scalar::Dual],
+    ) -> Result<(), ModelError> {
+        self.eval_t(p, geoms, out)
+    }
 }

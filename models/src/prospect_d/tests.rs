@@ -606,8 +606,17 @@ fn prospect_spectrum_matches_eval_to_ulps() {
     let gs = geoms(wavelengths());
     for p in &sets {
         let (r, t) = spectrum_of(p);
+        // The per-band path (one geometry per call: below the fast path's threshold).
         let mut o = vec![0.0; 2 * N_BANDS];
-        ProspectD.eval(p, &gs, &mut o).unwrap();
+        for (g, oo) in gs.iter().zip(o.chunks_exact_mut(2)) {
+            ProspectD.eval(p, std::slice::from_ref(g), oo).unwrap();
+        }
+        // Many whole-nm geometries take the spectrum path: its numbers, in geometry order.
+        let mut fast = vec![0.0; 2 * N_BANDS];
+        ProspectD.eval(p, &gs, &mut fast).unwrap();
+        for i in 0..N_BANDS {
+            assert_eq!((fast[2 * i], fast[2 * i + 1]), (r[i], t[i]), "band {i}");
+        }
         // The fast path's vectorized ln/exp (fdlibm, < 1 ulp) differ from libm's in the last
         // bit now and then; through x = b^(−m) a value v carries that as ~|ln v| ulps (the
         // condition number of exp), so the bound is 4ε(1 + |ln v|) relative.
@@ -627,6 +636,40 @@ fn prospect_spectrum_matches_eval_to_ulps() {
         // (Dual division multiplies by a reciprocal, so the last bits may differ.)
         assert!(od.iter().zip(&o).all(|(a, b)| (a.re - b).abs() <= 3e-14));
     }
+}
+
+#[test]
+fn prospect_eval_fast_path_picks_bands_and_falls_back() {
+    // A measured-like subset in scrambled order (whole nm) takes the spectrum path: the same
+    // numbers as the full spectrum at those bands.
+    let p = ProspectParams::default().to_array();
+    let (r, t) = spectrum_of(&p);
+    let wl: Vec<f64> = (0..600)
+        .map(|k| 400.0 + ((k * 977) % 2101) as f64)
+        .collect();
+    let gs = geoms(&wl);
+    let mut o = vec![0.0; 2 * gs.len()];
+    ProspectD.eval(&p, &gs, &mut o).unwrap();
+    for (k, w) in wl.iter().enumerate() {
+        let i = (*w - 400.0) as usize;
+        assert_eq!((o[2 * k], o[2 * k + 1]), (r[i], t[i]), "{w} nm");
+    }
+    // A wavelength between table rows: the per-band path (interpolated constants) for all.
+    let mut wl2 = wl.clone();
+    wl2[17] = 555.5;
+    let gs2 = geoms(&wl2);
+    let mut o2 = vec![0.0; 2 * gs2.len()];
+    ProspectD.eval(&p, &gs2, &mut o2).unwrap();
+    let mut one = [0.0; 2];
+    ProspectD.eval(&p, &gs2[17..18], &mut one).unwrap();
+    assert_eq!((o2[34], o2[35]), (one[0], one[1]));
+    // Out of range: the per-band path's error, naming the wavelength.
+    let mut wl3 = wl;
+    wl3[3] = 2600.0;
+    let gs3 = geoms(&wl3);
+    let mut o3 = vec![0.0; 2 * gs3.len()];
+    let e = ProspectD.eval(&p, &gs3, &mut o3).unwrap_err();
+    assert!(e.to_string().contains("2600"), "{e}");
 }
 
 #[test]
