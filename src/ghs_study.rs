@@ -8,7 +8,7 @@
 //! `leaf_brf_ghs` composite, whose other parts do not change, is not re-run per knob). The
 //! reference is the converged series: K to 1e-12 and the series to its full 1e-16 tail.
 //!
-//! Curves (each varies one knob from the registry defaults K_RTOL = 1e-10, SERIES_RTOL = 1e-16):
+//! Curves (each varies one knob from the registry defaults K_RTOL = 1e-8, SERIES_RTOL = 1e-13):
 //! - `series: K tolerance`: K quadrature relative tolerance 1e-2 … 1e-12;
 //! - `series: truncation`: series tail tolerance 1e-1 … 1e-16 ([`GhsIncidence::asf_with`]);
 //! - `FFT: grid N`: N = 128 … 1024 (Nyquist band 2, Δ = λ/4), K from the series quadrature
@@ -270,11 +270,13 @@ fn time_min<T>(mut f: impl FnMut() -> T) -> (f64, T) {
 /// # Errors
 /// I/O, chart, or (never for this valid cube) model errors.
 pub fn speed_accuracy_study(out_dir: &Path) -> Result<StudyReport, StudyError> {
+    const REF_SERIES_RTOL: f64 = 1e-16;
     let full = by_incidence(thesis_cube());
     let sub = by_incidence(cube_geometries(&SUB_BANDS));
     let scale = full.len() as f64 / sub.len() as f64;
-    let ref_full = series_cube(&full, 1e-12, SERIES_RTOL)?;
-    let ref_sub = series_cube(&sub, 1e-12, SERIES_RTOL)?;
+    // The reference: K to 1e-12 and the series to its full 1e-16 tail (not the defaults).
+    let ref_full = series_cube(&full, 1e-12, REF_SERIES_RTOL)?;
+    let ref_sub = series_cube(&sub, 1e-12, REF_SERIES_RTOL)?;
     let mut rows = Vec::new();
 
     for k in 2..=12 {
