@@ -3,6 +3,9 @@
 //! ANGERS leaves in parallel (target ≤ 0.5 s on 2 cores; scipy ≈ 41 s). Also the parts: one
 //! forward spectrum, one Jacobian (one-pass, 6 free parameters, 2101 bands).
 //!
+//! `leaf_mirror_fit`: the thesis mirror fit of one simulated coffee leaf (37 angles × 36 bands ×
+//! s and p, σs + 36 per-band c(λ), bounded LM; target ≤ 10 ms), one thread.
+//!
 //! Needs the ANGERS folder (`../shared/data/prospect/datasets/angers`, or `CUTICLE_ANGERS`).
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
@@ -61,5 +64,28 @@ fn jobs(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, jobs);
+fn mirror_fit(c: &mut Criterion) {
+    use cuticle::recovery::{diffuse_c, simulate_leaf, SPECIES};
+    let reg = cuticle::registry::Registry::builtin().expect("registry");
+    let mirror = reg.get("leaf_mirror").expect("registered");
+    let bands = cuticle::demo::THESIS_BANDS;
+    let cl = diffuse_c(&reg, &bands).expect("c(λ)");
+    let (_, obs, spec) = simulate_leaf(&mirror, &cl, &SPECIES[0], &bands, 0.02, 7).expect("sim");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("pool");
+    let mut g = c.benchmark_group("leaf_mirror_fit");
+    g.sample_size(10);
+    g.bench_function("thesis_36_bands/one_thread", |b| {
+        b.iter(|| {
+            pool.install(|| {
+                cuticle::fit::fit_lm(mirror.clone(), black_box(obs.clone()), &spec).expect("fit")
+            })
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, jobs, mirror_fit);
 criterion_main!(benches);

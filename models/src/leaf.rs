@@ -95,6 +95,31 @@ pub fn surface_reflectance<T: Real>(
     theta: T,
     lambda_nm: f64,
 ) -> (T, T) {
+    // Inputs without a derivative part (a dual pass for another parameter, e.g. σs or k_L): the
+    // pair is a constant of that pass, so compute it in plain f64 (a film in dual arithmetic
+    // costs ~2.5× its f64 value) — the same values, derivative exactly 0.
+    if n_w.eps() == 0.0 && thickness_nm.eps() == 0.0 && n_sub.eps() == 0.0 && theta.eps() == 0.0 {
+        let (rs, rp) = surface_reflectance_of(
+            n_w.re(),
+            thickness_nm.re(),
+            n_sub.re(),
+            theta.re(),
+            lambda_nm,
+        );
+        return (T::cst(rs), T::cst(rp));
+    }
+    surface_reflectance_of(n_w, thickness_nm, n_sub, theta, lambda_nm)
+}
+
+/// [`surface_reflectance`] in the scalar given (no constant shortcut).
+#[inline]
+fn surface_reflectance_of<T: Real>(
+    n_w: T,
+    thickness_nm: T,
+    n_sub: T,
+    theta: T,
+    lambda_nm: f64,
+) -> (T, T) {
     if thickness_nm.re() > 0.0 {
         thin_film::reflectance_air(
             Complex::real(n_w),

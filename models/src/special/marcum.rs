@@ -1061,9 +1061,43 @@ fn has_eps<T: Real>(x: T) -> bool {
     x.eps() != 0.0
 }
 
+/// Sets × ways of the per-thread memo of [`marcum_q1_p1_memo`] (sets a power of two).
+const MEMO_SETS: usize = 1024;
+const MEMO_WAYS: usize = 4;
+
+/// [`marcum_q1_p1`] through a small per-thread, 4-way set-associative memo keyed by the exact
+/// bits of (a, b): the same numbers, computed once. A fit or a sampler re-evaluates a model at
+/// the same geometries many times, and where lc is held the Marcum arguments repeat exactly
+/// (σrel/σs depends on lc, θi and λ only, SPEC §4), so the ~1 µs series becomes a lookup. With
+/// 4096 entries a thesis mirror curve (37 angles × 36 bands) fits; a miss only recomputes (the
+/// newest entry goes first in its set, the oldest leaves). Memory is fixed: 128 KiB per thread.
+pub fn marcum_q1_p1_memo(a: f64, b: f64) -> (f64, f64) {
+    use std::cell::RefCell;
+    // (a bits, b bits, Q₁, P₁); the initial entries hold (0, 0) ↦ (1, 0), a true value.
+    type Set = [(u64, u64, f64, f64); MEMO_WAYS];
+    thread_local! {
+        static MEMO: RefCell<Box<[Set; MEMO_SETS]>> =
+            RefCell::new(Box::new([[(0, 0, 1.0, 0.0); MEMO_WAYS]; MEMO_SETS]));
+    }
+    let (ka, kb) = (a.to_bits(), b.to_bits());
+    let h = (ka ^ kb.rotate_left(29)).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    let set = (h >> (64 - MEMO_SETS.trailing_zeros())) as usize;
+    MEMO.with(|m| {
+        let mut m = m.borrow_mut();
+        let ways = &mut m[set];
+        if let Some(e) = ways.iter().find(|e| e.0 == ka && e.1 == kb) {
+            return (e.2, e.3);
+        }
+        let (q, p) = marcum_q1_p1(a, b);
+        ways.rotate_right(1);
+        ways[0] = (ka, kb, q, p);
+        (q, p)
+    })
+}
+
 /// Q₁(a, b) for any [`Real`] (values and exact derivatives in both arguments).
 pub fn marcum_q1_t<T: Real>(a: T, b: T) -> T {
-    let (q, _) = marcum_q1_p1(a.re(), b.re());
+    let (q, _) = marcum_q1_p1_memo(a.re(), b.re());
     if !(has_eps(a) || has_eps(b)) {
         return T::cst(q);
     }
@@ -1073,7 +1107,7 @@ pub fn marcum_q1_t<T: Real>(a: T, b: T) -> T {
 
 /// P₁(a, b) = 1 − Q₁(a, b) for any [`Real`], without cancellation.
 pub fn marcum_p1_t<T: Real>(a: T, b: T) -> T {
-    let (_, p) = marcum_q1_p1(a.re(), b.re());
+    let (_, p) = marcum_q1_p1_memo(a.re(), b.re());
     if !(has_eps(a) || has_eps(b)) {
         return T::cst(p);
     }
@@ -1161,6 +1195,35 @@ mod tests {
             ws = ws.max(es);
         }
         eprintln!("marcum golden: max rel err vs mpmath {wm:e}, vs scipy {ws:e}");
+    }
+
+    #[test]
+    fn marcum_memo_returns_the_computed_values_bit_for_bit() {
+        // Many distinct pairs (more than the 4096 entries: evictions) and repeats, NaN and edge
+        // inputs.
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut u = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut pairs: Vec<(f64, f64)> = (0..6000).map(|_| (30.0 * u(), 30.0 * u())).collect();
+        pairs.extend([
+            (0.0, 0.0),
+            (3.0, 0.0),
+            (f64::NAN, 1.0),
+            (1.0, f64::INFINITY),
+        ]);
+        for round in 0..2 {
+            for &(a, b) in &pairs {
+                let (m, d) = (marcum_q1_p1_memo(a, b), marcum_q1_p1(a, b));
+                assert!(
+                    m.0.to_bits() == d.0.to_bits() && m.1.to_bits() == d.1.to_bits(),
+                    "round {round}: ({a}, {b}): {m:?} vs {d:?}"
+                );
+            }
+        }
     }
 
     #[test]
