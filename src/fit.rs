@@ -194,6 +194,10 @@ pub struct FitSummary {
     pub strong_correlations: Vec<(String, String, f64)>,
     /// Warnings (unidentifiable directions, parameters at bounds).
     pub warnings: Vec<String>,
+    /// The warnings with stable codes where a fit lands in a known failure region
+    /// ([`crate::fit_warnings`]: `lc_unidentifiable`, `thickness_multimodal`,
+    /// `nw_kl_correlated`, `at_bound`, `unidentifiable_direction`).
+    pub coded_warnings: Vec<crate::fit_warnings::FitWarning>,
     /// The full solver report.
     pub lm: LmReport,
     /// The model at the optimum for each observation, in order (for plots; not serialized).
@@ -380,7 +384,10 @@ pub fn fit_lm(
         }
     }
     let predicted = predictions(&prob, &rep.x);
+    let coded_warnings = crate::fit_warnings::diagnose(&prob, &rep);
+    warnings.extend(crate::fit_warnings::texts(&coded_warnings));
     Ok(FitSummary {
+        coded_warnings,
         predicted,
         model: model.id().to_string(),
         solver: "lm",
@@ -476,7 +483,11 @@ pub fn fit_other(
     )
     .map_err(|e| FitError::Solver(e.to_string()))?;
     let success = matches!(rep.termination, OtherTermination::Converged);
+    let coded_warnings = crate::fit_warnings::diagnose(obj.problem(), &lm_view);
+    let mut warnings = vec![why];
+    warnings.extend(crate::fit_warnings::texts(&coded_warnings));
     Ok(FitSummary {
+        coded_warnings,
         predicted,
         model: model.id().to_string(),
         solver: solver.name(),
@@ -492,7 +503,7 @@ pub fn fit_other(
         njev: rep.gradient_evaluations as usize,
         seconds: rep.seconds,
         strong_correlations: Vec::new(),
-        warnings: vec![why],
+        warnings,
         params,
         lm: lm_view,
     })

@@ -26,8 +26,10 @@ pub mod describe;
 pub mod eval;
 pub mod fit;
 pub mod fit_study;
+pub mod fit_warnings;
 pub mod ghs_fft;
 pub mod ghs_study;
+pub mod modes;
 pub mod par;
 #[cfg(feature = "plot")]
 pub mod plot;
@@ -42,6 +44,7 @@ pub mod registry;
 pub mod report;
 pub mod sample;
 pub mod solve;
+pub mod stability;
 pub mod table;
 
 #[cfg(test)]

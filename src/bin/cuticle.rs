@@ -161,6 +161,23 @@ enum Cmd {
         /// Draw the traces and the corner plot to STEM-trace.png/.svg and STEM-corner.png/.svg.
         #[arg(long, value_name = "STEM")]
         plot: Option<PathBuf>,
+        /// Parallel tempering instead: every mode of --modes-param (default thickness_nm) with
+        /// its weight, what LM from one start and from many finds, and the extra bands/angles
+        /// that would remove the ambiguity (SPEC §7). Uses --tempering-steps, not --steps.
+        #[arg(long)]
+        tempering: bool,
+        /// Tempering: finite temperatures (plus a β = 0 rung).
+        #[arg(long, default_value_t = 8)]
+        temps: usize,
+        /// Tempering: steps (a third is burn-in unless --burn).
+        #[arg(long, default_value_t = 3000)]
+        tempering_steps: u64,
+        /// Tempering: the parameter whose modes are reported.
+        #[arg(long, default_value = "thickness_nm")]
+        modes_param: String,
+        /// Tempering: candidate extra bands, nm (comma separated; default 400–1000 every 25).
+        #[arg(long, value_delimiter = ',')]
+        extra_bands: Vec<f64>,
     },
     /// Compare candidate models on one dataset: χ²/dof, AIC, AICc, BIC, held-out-geometry
     /// cross-validation and the tempered log evidence, with a verdict; `--select` climbs the
@@ -356,6 +373,19 @@ enum StudyCmd {
         /// Output folder.
         #[arg(long, default_value = "ghs-study")]
         out: PathBuf,
+    },
+    /// Stability where methods fail: σs × wax thickness × noise × starts, LM and the argmin
+    /// solvers; convergence rate and bias per cell (stability*.csv, heat maps per method).
+    Stability {
+        /// Output folder.
+        #[arg(long, default_value = "stability-study")]
+        out: PathBuf,
+        /// A 2 × 2 grid, two starts, LM and L-BFGS (seconds).
+        #[arg(long)]
+        quick: bool,
+        /// Seed of the simulated noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
     },
 }
 
@@ -755,6 +785,11 @@ fn run(cli: Cli) -> Result<()> {
             quiet,
             format,
             plot,
+            tempering,
+            temps,
+            tempering_steps,
+            modes_param,
+            extra_bands,
         } => {
             let m = reg.get(&setup.model)?;
             let chans = setup.channels()?;
@@ -794,6 +829,26 @@ fn run(cli: Cli) -> Result<()> {
                 resume,
                 progress: !quiet && std::io::IsTerminal::is_terminal(&std::io::stderr()),
             };
+            if tempering {
+                let spec = cuticle::sample::SampleSpec {
+                    max_steps: tempering_steps,
+                    ..spec
+                };
+                let mut ts = cuticle::modes::TemperSettings {
+                    param: modes_param,
+                    temps,
+                    ..Default::default()
+                };
+                if !extra_bands.is_empty() {
+                    ts.extra_bands = extra_bands;
+                }
+                let r = cuticle::modes::sample_tempered(m, obs, &spec, &ts)?;
+                match format {
+                    ListFormat::Text => print!("{}", r.text()),
+                    ListFormat::Json => println!("{}", serde_json::to_string_pretty(&r)?),
+                }
+                return Ok(());
+            }
             let r = cuticle::sample::sample(m, obs, &spec)?;
             match format {
                 ListFormat::Text => {
@@ -970,6 +1025,20 @@ fn run(cli: Cli) -> Result<()> {
             }
             for f in files {
                 println!("  wrote {}", f.display());
+            }
+        }
+        Cmd::Study {
+            what: StudyCmd::Stability { out, quick, seed },
+        } => {
+            let grid = if quick {
+                cuticle::stability::Grid::quick(seed)
+            } else {
+                cuticle::stability::Grid::full(seed)
+            };
+            let r = cuticle::stability::run(&grid, &out).map_err(|e| anyhow::anyhow!(e))?;
+            print!("{}", r.text());
+            for f in &r.files {
+                println!("  wrote {f}");
             }
         }
         Cmd::Study {

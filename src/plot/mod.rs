@@ -5,6 +5,7 @@
 //! speed-versus-accuracy and fit charts; richer plots build on the same backend set-up.
 
 pub mod figures;
+pub mod heatmap;
 
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};

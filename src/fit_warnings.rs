@@ -1,0 +1,531 @@
+//! Warnings with stable codes for a fit that lands where the method is known to fail (the
+//! regions mapped by `cuticle study stability`, `validation/stability/README.md`).
+//!
+//! | code | when | why |
+//! |---|---|---|
+//! | `lc_unidentifiable` | `lc_nm` free and its relative standard error > 0.5, or it is in a singular direction of the scaled Jacobian | σrel (SPEC §4) depends on lc only through the band limit; for small σs (the coherent fraction A ≈ 1) or lc ≫ λ the data barely see it |
+//! | `thickness_multimodal` | `thickness_nm` free and another local optimum of d (found by a χ² scan over d at the fit's other values, refined by LM) fits within Δχ² < [`MULTIMODAL_DCHI2`], or better | the interference order is ambiguous with few bands (SPEC §7) |
+//! | `nw_kl_correlated` | `n_w` and a per-band `k_l` both free with \|ρ\| > [`STRONG_RHO`] | near Brewster the specular p channel vanishes and n_w trades off against the diffuse level |
+//! | `at_bound` | a parameter ended on a bound | the error bar is one-sided there |
+//! | `unidentifiable_direction` | a singular direction of the scaled Jacobian not involving lc | the data cannot tell those parameters apart |
+//! | `poor_fit` | χ²/dof > 1 + 5·√(2/dof) for the given σ | a local optimum (thick films make n_w and d order-ambiguous, SPEC §7) or a wrong model/noise |
+//!
+//! Codes are part of the JSON report (`coded_warnings[].code`) and do not change; the messages
+//! may.
+
+use crate::problem::FitProblem;
+use crate::solve::lm::{self, BoundState, LmReport, LmSettings, MissingStderr};
+use serde::Serialize;
+
+/// `lc_nm` is not constrained by the data.
+pub const LC_UNIDENTIFIABLE: &str = "lc_unidentifiable";
+/// Another wax thickness fits about as well (interference order).
+pub const THICKNESS_MULTIMODAL: &str = "thickness_multimodal";
+/// n_w and a per-band k_L are strongly correlated.
+pub const NW_KL_CORRELATED: &str = "nw_kl_correlated";
+/// A parameter ended on a bound.
+pub const AT_BOUND: &str = "at_bound";
+/// A singular direction of the scaled Jacobian (other than lc's).
+pub const UNIDENTIFIABLE: &str = "unidentifiable_direction";
+
+/// χ²/dof far above 1 for the given σ.
+pub const POOR_FIT: &str = "poor_fit";
+
+/// Δχ² below which another thickness optimum counts as a competing mode (posterior weight
+/// ratio e^{−Δχ²/2} ≳ 0.7 %).
+pub const MULTIMODAL_DCHI2: f64 = 10.0;
+/// |ρ| above which n_w–k_L is flagged.
+pub const STRONG_RHO: f64 = 0.95;
+/// Relative standard error of lc above which it is flagged.
+pub const LC_RELATIVE_STDERR: f64 = 0.5;
+
+/// One coded warning.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct FitWarning {
+    /// Stable code (see the module table).
+    pub code: &'static str,
+    /// In words, with the numbers and the fix.
+    pub message: String,
+    /// Parameters concerned.
+    pub params: Vec<String>,
+}
+
+/// The coded warnings of an LM report `rep` on `prob` (`rep.x` is the point judged).
+pub fn diagnose(prob: &FitProblem, rep: &LmReport) -> Vec<FitWarning> {
+    let mut out = Vec::new();
+    let names = prob.names();
+    let idx = |n: &str| names.iter().position(|m| m == n);
+    let value = |n: &str| idx(n).map(|i| rep.x[i]);
+    // lc.
+    if let Some(i) = idx("lc_nm") {
+        let p = &rep.params[i];
+        let singular = matches!(p.missing, Some(MissingStderr::Singular))
+            || rep.unidentifiable.iter().any(|u| {
+                u.terms
+                    .iter()
+                    .any(|t| t.index == i && t.coefficient.abs() >= 0.1)
+            });
+        let rel = p.stderr.map(|s| s / p.value.abs().max(1e-300));
+        if singular || rel.is_some_and(|r| r > LC_RELATIVE_STDERR) {
+            let sig = value("sigma_nm")
+                .map(|s| format!(" at σs = {s:.3} nm"))
+                .unwrap_or_default();
+            out.push(FitWarning {
+                code: LC_UNIDENTIFIABLE,
+                message: format!(
+                    "lc_nm = {:.1} nm is not constrained by the data{sig} ({}): the band-limited \
+                     roughness σrel barely depends on lc when σs is small or lc ≫ λ (SPEC §4); \
+                     fix it (--fix lc_nm=1200, the thesis value) or add data at large angles",
+                    p.value,
+                    match rel {
+                        Some(r) if !singular => format!("relative stderr {r:.2}"),
+                        _ => "singular Jacobian direction".into(),
+                    }
+                ),
+                params: vec!["lc_nm".into()],
+            });
+        }
+    }
+    // Other singular directions.
+    for u in &rep.unidentifiable {
+        if idx("lc_nm").is_some_and(|i| u.terms.iter().any(|t| t.index == i)) {
+            continue;
+        }
+        out.push(FitWarning {
+            code: UNIDENTIFIABLE,
+            message: format!(
+                "the data do not constrain the combination {} (relative singular value {:.1e}); \
+                 fix one of its parameters",
+                u.description, u.relative_singular_value
+            ),
+            params: u.terms.iter().map(|t| t.name.clone()).collect(),
+        });
+    }
+    // n_w – k_L.
+    if let Some(i) = idx("n_w") {
+        let mut worst: Option<(String, f64)> = None;
+        for (j, n) in names.iter().enumerate() {
+            if !n.starts_with("k_l[") {
+                continue;
+            }
+            if let Some(Some(r)) = rep.correlation.get(i).and_then(|row| row.get(j)) {
+                if r.abs() > STRONG_RHO && worst.as_ref().is_none_or(|w| r.abs() > w.1.abs()) {
+                    worst = Some((n.clone(), *r));
+                }
+            }
+        }
+        if let Some((n, r)) = worst {
+            out.push(FitWarning {
+                code: NW_KL_CORRELATED,
+                message: format!(
+                    "n_w and {n} are correlated (ρ = {r:+.3}): near Brewster's angle the specular \
+                     p channel vanishes and the wax index trades off against the diffuse level; \
+                     fix n_w (SPEC §4: 1.52 → 1.48), or use angles away from Brewster and the s channel"
+                ),
+                params: vec!["n_w".into(), n],
+            });
+        }
+    }
+    // Bounds.
+    for p in &rep.params {
+        if matches!(p.bound, BoundState::AtLower | BoundState::AtUpper) {
+            out.push(FitWarning {
+                code: AT_BOUND,
+                message: format!(
+                    "`{}` = {} ended at its {} bound: the error bar is one-sided; widen the \
+                     bound or fix the parameter",
+                    p.name,
+                    p.value,
+                    if p.bound == BoundState::AtLower {
+                        "lower"
+                    } else {
+                        "upper"
+                    }
+                ),
+                params: vec![p.name.clone()],
+            });
+        }
+    }
+    if let Some(w) = thickness_check(prob, rep) {
+        out.push(w);
+    }
+    if let Some(w) = poor_fit(prob, rep) {
+        out.push(w);
+    }
+    out
+}
+
+/// χ²/dof more than 5 standard deviations of the χ² distribution above 1.
+fn poor_fit(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
+    let r = rep.sigma2?;
+    let dof = rep.dof as f64;
+    let limit = 1.0 + 5.0 * (2.0 / dof).sqrt();
+    if r.is_nan() || r <= limit {
+        return None;
+    }
+    let names = prob.names();
+    let model = prob.model();
+    // The film thickness, fitted or held.
+    let d = match names.iter().position(|n| n == "thickness_nm") {
+        Some(i) => Some(rep.x[i]),
+        None => FitProblem::param_index(model.as_ref(), "thickness_nm").and_then(|k| {
+            match prob.roles()[k] {
+                crate::problem::Role::Fixed(v) => Some(v),
+                _ => None,
+            }
+        }),
+    };
+    let lam = prob.bands().iter().copied().fold(f64::INFINITY, f64::min);
+    let hint = match d {
+        Some(d) if d > 0.0 && names.iter().any(|n| n == "n_w") => format!(
+            "; with a {d:.0} nm film n_w has interference orders too, ≈ λ/(2d) = {:.3} apart at              {lam} nm: start n_w within half of that of the truth, or fix it",
+            lam / (2.0 * d)
+        ),
+        _ => String::new(),
+    };
+    Some(FitWarning {
+        code: POOR_FIT,
+        message: format!(
+            "χ²/dof = {r:.3} for the given σ (expected ≤ {limit:.3} at 5σ): the fit is in a              local optimum (try other --start values) or the model or the noise is wrong{hint}"
+        ),
+        params: Vec::new(),
+    })
+}
+
+/// χ² at `x` (NaN where the model refuses).
+fn chi2(prob: &FitProblem, x: &[f64], r: &mut [f64]) -> f64 {
+    match prob.residuals(x, r) {
+        Ok(()) => r.iter().map(|v| v * v).sum(),
+        Err(_) => f64::NAN,
+    }
+}
+
+/// Competing thickness optima: a χ² scan over d (others at the fit), its local minima
+/// refined by LM.
+fn thickness_check(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
+    let k = prob.names().iter().position(|n| n == "thickness_nm")?;
+    let (lo, hi) = (prob.lower()[k], prob.upper()[k]);
+    if !(lo.is_finite() && hi.is_finite() && hi > lo) || !rep.chi2.is_finite() {
+        return None;
+    }
+    let bands = prob.bands();
+    let lam = bands.iter().copied().fold(f64::INFINITY, f64::min);
+    let nw = prob
+        .names()
+        .iter()
+        .position(|n| n == "n_w")
+        .map_or(1.5, |i| rep.x[i]);
+    // A fringe in d is λ/(2 n_w cos θ_w) ≥ λ/(2 n_w): eight points per fringe, at most 500
+    // (coarser over very wide boxes; LM refines every candidate).
+    let step = (lam / (16.0 * nw)).max((hi - lo) / 500.0);
+    let n = ((hi - lo) / step).ceil() as usize + 1;
+    let mut r = vec![0.0; prob.n_residuals()];
+    let mut x = rep.x.clone();
+    let scan: Vec<(f64, f64)> = (0..n)
+        .map(|i| {
+            let d = (lo + step * i as f64).min(hi);
+            x[k] = d;
+            (d, chi2(prob, &x, &mut r))
+        })
+        .collect();
+    let d_fit = rep.x[k];
+    let mut cands: Vec<(f64, f64)> = (0..n)
+        .filter(|&i| {
+            let c = scan[i].1;
+            c.is_finite()
+                && (i == 0 || scan[i - 1].1 >= c || scan[i - 1].1.is_nan())
+                && (i + 1 == n || scan[i + 1].1 >= c || scan[i + 1].1.is_nan())
+                && (scan[i].0 - d_fit).abs() > 2.0 * step
+        })
+        .map(|i| scan[i])
+        .collect();
+    // The scan holds the other parameters, so its χ² bounds the refit's from above: keep the
+    // two lowest minima, and only those not hopelessly worse than the fit.
+    cands.retain(|c| c.1 - rep.chi2 < rep.chi2.max(200.0));
+    cands.sort_by(|a, b| a.1.total_cmp(&b.1));
+    cands.truncate(2);
+    let bounds = lm::Bounds::new(prob.lower().to_vec(), prob.upper().to_vec());
+    let se = rep.params[k].stderr.unwrap_or(0.0);
+    let mut alts: Vec<(f64, f64)> = Vec::new();
+    for (d0, _) in cands {
+        let mut x0 = rep.x.clone();
+        x0[k] = d0;
+        let Ok(f) = lm::solve(prob, &x0, &bounds, &LmSettings::default()) else {
+            continue;
+        };
+        let d = f.x[k];
+        let dchi = f.chi2 - rep.chi2;
+        if (d - d_fit).abs() > (2.0 * step).max(3.0 * se)
+            && dchi < MULTIMODAL_DCHI2
+            && !alts.iter().any(|a| (a.0 - d).abs() < 2.0 * step)
+        {
+            alts.push((d, dchi));
+        }
+    }
+    if alts.is_empty() {
+        return None;
+    }
+    alts.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let better = alts[0].1 < -1e-6 * rep.chi2.max(1.0);
+    let list = alts
+        .iter()
+        .map(|(d, c)| format!("d = {d:.1} nm (Δχ² = {c:+.2})"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    Some(FitWarning {
+        code: THICKNESS_MULTIMODAL,
+        message: format!(
+            "the wax thickness is ambiguous with {} band(s): besides d = {d_fit:.1} nm, {list} fit{} \
+             (interference order, SPEC §7){}; run `cuticle sample --tempering` for every mode's \
+             weight, or add bands/angles (it ranks them)",
+            bands.len(),
+            if alts.len() == 1 { "s" } else { "" },
+            if better {
+                "; the fit itself is NOT the best optimum"
+            } else {
+                ""
+            }
+        ),
+        params: vec!["thickness_nm".into()],
+    })
+}
+
+/// The report lines of `w` (`[code] message`), leaving out `at_bound`, which the fit report
+/// already words.
+pub fn texts(w: &[FitWarning]) -> Vec<String> {
+    w.iter()
+        .filter(|w| w.code != AT_BOUND)
+        .map(|w| format!("[{}] {}", w.code, w.message))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::demo::mirror_angles_deg;
+    use crate::fit::{fit_lm, FitSpec, FitSummary};
+    use crate::problem::Observation;
+    use crate::recovery::{diffuse_c, BANDS};
+    use crate::registry::Registry;
+    use cuticle_models::model::Geometry;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+
+    /// `leaf_mirror` on the thesis mirror plan at `bands` with `truth` over the defaults
+    /// (c(λ) from PROSPECT-D), relative noise `noise`; and a spec with `free` (plus c per band)
+    /// free and the rest fixed at the truth.
+    fn setup(
+        truth: &[(&str, f64)],
+        bands: &[f64],
+        noise: f64,
+        free: &[&str],
+        bounds: &[(&str, f64, f64)],
+    ) -> (Vec<Observation>, FitSpec) {
+        setup_at(
+            truth,
+            bands,
+            &mirror_angles_deg(),
+            &["brf_s", "brf_p"],
+            noise,
+            free,
+            bounds,
+        )
+    }
+
+    fn setup_at(
+        truth: &[(&str, f64)],
+        bands: &[f64],
+        angles: &[f64],
+        chans: &[&str],
+        noise: f64,
+        free: &[&str],
+        bounds: &[(&str, f64, f64)],
+    ) -> (Vec<Observation>, FitSpec) {
+        let reg = Registry::builtin().unwrap();
+        let m = reg.get("leaf_mirror").unwrap();
+        let c = diffuse_c(&reg, bands).unwrap();
+        let specs = m.params();
+        let val = |n: &str| {
+            truth.iter().find(|t| t.0 == n).map_or_else(
+                || specs.iter().find(|s| s.name == n).unwrap().default,
+                |t| t.1,
+            )
+        };
+        let outs: Vec<&str> = m.outputs().iter().map(|o| o.name).collect();
+        let ks: Vec<usize> = chans
+            .iter()
+            .map(|c| outs.iter().position(|o| o == c).unwrap())
+            .collect();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let mut obs = Vec::new();
+        for (b, &wl) in bands.iter().enumerate() {
+            let p: Vec<f64> = specs
+                .iter()
+                .map(|s| if s.name == "k_l" { c[b] } else { val(s.name) })
+                .collect();
+            let g: Vec<Geometry> = angles
+                .iter()
+                .map(|&t| Geometry::from_deg(t, t, 180.0, wl))
+                .collect();
+            let mut out = vec![0.0; g.len() * outs.len()];
+            m.eval(&p, &g, &mut out).unwrap();
+            for (gi, geom) in g.iter().enumerate() {
+                for &k in &ks {
+                    let y = out[gi * outs.len() + k];
+                    let sd = noise * y.abs().max(1e-4);
+                    let z: f64 = StandardNormal.sample(&mut rng);
+                    obs.push(Observation {
+                        geom: *geom,
+                        output: k,
+                        value: y + sd * z,
+                        sigma: sd,
+                    });
+                }
+            }
+        }
+        let spec = FitSpec {
+            free: free.iter().map(|s| s.to_string()).collect(),
+            per_band: vec!["k_l".into()],
+            fixed: specs
+                .iter()
+                .filter(|s| s.name != "k_l" && !free.contains(&s.name))
+                .map(|s| (s.name.to_string(), val(s.name)))
+                .collect(),
+            start: vec![("k_l".into(), 0.1)],
+            bounds: bounds.iter().map(|b| (b.0.to_string(), b.1, b.2)).collect(),
+        };
+        (obs, spec)
+    }
+
+    fn fit(obs: Vec<Observation>, spec: &FitSpec) -> FitSummary {
+        let m = Registry::builtin().unwrap().get("leaf_mirror").unwrap();
+        fit_lm(m, obs, spec).unwrap()
+    }
+
+    fn has(f: &FitSummary, code: &str) -> bool {
+        f.coded_warnings.iter().any(|w| w.code == code)
+    }
+
+    fn show(f: &FitSummary) -> String {
+        format!("{}\n{:?}", f.full(), f.coded_warnings)
+    }
+
+    #[test]
+    fn warning_lc_unidentifiable_at_small_sigma_and_not_where_lc_shapes_the_curve() {
+        let b = [("lc_nm", 100.0, 20000.0), ("sigma_nm", 1.0, 250.0)];
+        let (obs, mut spec) = setup(
+            &[("sigma_nm", 5.0)],
+            &BANDS,
+            0.02,
+            &["sigma_nm", "lc_nm"],
+            &b,
+        );
+        spec.start.push(("sigma_nm".into(), 10.0));
+        let f = fit(obs, &spec);
+        assert!(has(&f, LC_UNIDENTIFIABLE), "{}", show(&f));
+        // lc ≈ λ/3 and a moderate σs: the band limit of σrel depends on lc (SPEC §4).
+        let (obs, mut spec) = setup(
+            &[("sigma_nm", 50.0), ("lc_nm", 150.0)],
+            &BANDS,
+            0.01,
+            &["sigma_nm", "lc_nm"],
+            &b,
+        );
+        spec.start
+            .extend([("sigma_nm".into(), 45.0), ("lc_nm".into(), 200.0)]);
+        let f = fit(obs, &spec);
+        assert!(!has(&f, LC_UNIDENTIFIABLE), "{}", show(&f));
+    }
+
+    #[test]
+    fn warning_thickness_multimodal_with_one_band_and_not_with_four() {
+        let b = [("thickness_nm", 0.0, 1000.0), ("sigma_nm", 10.0, 250.0)];
+        let truth = [("sigma_nm", 70.0), ("thickness_nm", 403.0)];
+        let (obs, mut spec) = setup(&truth, &[550.0], 0.05, &["sigma_nm", "thickness_nm"], &b);
+        spec.start
+            .extend([("sigma_nm".into(), 30.0), ("thickness_nm".into(), 300.0)]);
+        let f = fit(obs, &spec);
+        assert!(has(&f, THICKNESS_MULTIMODAL), "{}", show(&f));
+        let (obs, mut spec) = setup(&truth, &BANDS, 0.02, &["sigma_nm", "thickness_nm"], &b);
+        spec.start
+            .extend([("sigma_nm".into(), 60.0), ("thickness_nm".into(), 390.0)]);
+        let f = fit(obs, &spec);
+        assert!(!has(&f, THICKNESS_MULTIMODAL), "{}", show(&f));
+        assert!((f.params[1].value - 403.0).abs() < 10.0, "{}", show(&f));
+    }
+
+    #[test]
+    fn warning_nw_kl_correlated_without_specular_signal_and_not_with_it() {
+        let b = [("n_w", 1.3, 1.8)];
+        // σs = 250 nm: A = exp(−(4π cosθ σ/λ)²) ≈ 0, only the diffuse part is left, where n_w
+        // enters through (1 − F(θi))·t21(θr) next to c(λ). In the p channel at angles around
+        // Brewster's (56°), t21^p ≈ 1 and (1 − F) changes with n_w by an almost constant
+        // factor: n_w and c(λ) trade off. (Measured: with s and p at one band on 54–58° the
+        // correlation is 0.89; on the whole plan at four bands 0.72.)
+        let near: Vec<f64> = (0..5).map(|i| 54.0 + 1.0 * i as f64).collect();
+        let (obs, mut spec) = setup_at(
+            &[("sigma_nm", 250.0)],
+            &[550.0],
+            &near,
+            &["brf_p"],
+            0.02,
+            &["n_w"],
+            &b,
+        );
+        spec.start.push(("n_w".into(), 1.45));
+        let f = fit(obs, &spec);
+        println!("p near Brewster, no specular signal:\n{}", show(&f));
+        assert!(has(&f, NW_KL_CORRELATED), "{}", show(&f));
+        // The whole mirror plan without specular signal: correlated, but below the threshold.
+        let (obs, mut spec) = setup(&[("sigma_nm", 250.0)], &BANDS, 0.02, &["n_w"], &b);
+        spec.start.push(("n_w".into(), 1.45));
+        let f = fit(obs, &spec);
+        assert!(!has(&f, NW_KL_CORRELATED), "{}", show(&f));
+        let (obs, mut spec) = setup(&[("sigma_nm", 40.0)], &BANDS, 0.02, &["n_w"], &b);
+        spec.start.push(("n_w".into(), 1.45));
+        let f = fit(obs, &spec);
+        assert!(!has(&f, NW_KL_CORRELATED), "{}", show(&f));
+    }
+
+    #[test]
+    fn warning_poor_fit_from_a_wrong_interference_order_of_n_w_and_not_from_near_the_truth() {
+        // A 5 µm film, d held at the truth: n_w started 0.1 off lands in another order.
+        let b = [("n_w", 1.3, 1.8), ("sigma_nm", 1.0, 400.0)];
+        let truth = [("sigma_nm", 60.0), ("thickness_nm", 5000.0)];
+        let (obs, mut spec) = setup(&truth, &BANDS, 0.02, &["sigma_nm", "n_w"], &b);
+        spec.start
+            .extend([("sigma_nm".into(), 70.0), ("n_w".into(), 1.6)]);
+        let f = fit(obs.clone(), &spec);
+        assert!(has(&f, POOR_FIT), "{}", show(&f));
+        let w = f
+            .coded_warnings
+            .iter()
+            .find(|w| w.code == POOR_FIT)
+            .unwrap();
+        assert!(w.message.contains("interference orders"), "{}", w.message);
+        spec.start = vec![
+            ("k_l".into(), 0.1),
+            ("sigma_nm".into(), 70.0),
+            ("n_w".into(), 1.5),
+        ];
+        let f = fit(obs, &spec);
+        assert!(!has(&f, POOR_FIT), "{}", show(&f));
+    }
+
+    #[test]
+    fn warning_at_bound_when_sigma_is_below_its_box_and_not_inside() {
+        let b = [("sigma_nm", 10.0, 250.0)];
+        let (obs, mut spec) = setup(&[("sigma_nm", 3.0)], &BANDS, 0.02, &["sigma_nm"], &b);
+        spec.start.push(("sigma_nm".into(), 30.0));
+        let f = fit(obs, &spec);
+        assert!(has(&f, AT_BOUND), "{}", show(&f));
+        assert!(f.coded_warnings.iter().any(|w| w.params == ["sigma_nm"]));
+        let (obs, mut spec) = setup(&[("sigma_nm", 70.0)], &BANDS, 0.02, &["sigma_nm"], &b);
+        spec.start.push(("sigma_nm".into(), 30.0));
+        let f = fit(obs, &spec);
+        assert!(f.coded_warnings.is_empty(), "{}", show(&f));
+        // The codes travel in the JSON report.
+        let j = serde_json::to_string(&f).unwrap();
+        assert!(j.contains("\"coded_warnings\":[]"));
+    }
+}

@@ -1,0 +1,764 @@
+//! Stability where methods fail (`cuticle study stability`): a map over the truth — roughness
+//! σs × wax-film thickness d × noise — and starting points, per method, of the convergence rate
+//! and the bias, with the coded fit warnings ([`crate::fit_warnings`]) each cell raises.
+//!
+//! Each cell simulates one coffee-like leaf (SPEC §11: lc 1.2 µm, n_w 1.5, c(λ) from PROSPECT-D)
+//! with [`crate::recovery::simulate_leaf`] on the thesis mirror plan at four bands (460, 550,
+//! 662, 780 nm) with relative noise, then fits σs, d and n_w (plus c(λ) per band; lc held, as
+//! the thesis fit) with each method from each start. The **reference** is LM started at the
+//! truth: the optimum belonging to the truth. A run has **converged** when it reaches that
+//! optimum — χ² within 1e-4 relative (+ 1e-3) and σs, d within 2 reference standard errors
+//! (at least 1e-3 relative for σs and 0.5 nm for d) — or a better χ² (counted apart as
+//! `better`). Bias is the estimate minus the truth. Cells run in parallel (rayon).
+//!
+//! A second, smaller map probes lc: the same leaves with lc free as well, fitted by LM from the
+//! truth, recording whether `lc_unidentifiable` fires and lc's relative error.
+
+use crate::fit::{fit_lm, fit_other, FitSpec, FitSummary};
+use crate::recovery::{diffuse_c, simulate_leaf, Species, BANDS};
+use crate::registry::Registry;
+use crate::solve::other::OtherSolver;
+use cuticle_models::model::Model;
+use rayon::prelude::*;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// The grid of the study.
+#[derive(Clone, Debug, Serialize)]
+pub struct Grid {
+    /// True σs (nm).
+    pub sigma_nm: Vec<f64>,
+    /// True film thickness (nm; 0 = bare wax).
+    pub thickness_nm: Vec<f64>,
+    /// Relative noise.
+    pub noise: Vec<f64>,
+    /// Starts: (label, σs, d, n_w, c).
+    pub starts: Vec<(String, f64, f64, f64, f64)>,
+    /// Methods: `lm`, `lbfgs`, `nelder-mead`, `pso`; with the suffix `/d-fixed` the thickness
+    /// is held at the truth (the thesis procedure) instead of fitted.
+    pub methods: Vec<String>,
+    /// Seed of the simulated noise.
+    pub seed: u64,
+}
+
+impl Grid {
+    /// The full study (~ 1 min in release on 2 cores).
+    pub fn full(seed: u64) -> Self {
+        Self {
+            sigma_nm: vec![5.0, 20.0, 60.0, 120.0, 250.0],
+            thickness_nm: vec![0.0, 150.0, 400.0, 1200.0, 5000.0],
+            noise: vec![0.005, 0.02, 0.05],
+            starts: default_starts(),
+            methods: vec![
+                "lm".into(),
+                "lbfgs".into(),
+                "nelder-mead".into(),
+                "lm/d-fixed".into(),
+                "lbfgs/d-fixed".into(),
+            ],
+            seed,
+        }
+    }
+    /// A 2 × 2 × 1 grid with two starts and two methods, for tests.
+    pub fn quick(seed: u64) -> Self {
+        Self {
+            sigma_nm: vec![5.0, 80.0],
+            thickness_nm: vec![0.0, 400.0],
+            noise: vec![0.02],
+            starts: default_starts().into_iter().take(2).collect(),
+            methods: vec!["lm".into(), "lbfgs".into()],
+            seed,
+        }
+    }
+}
+
+fn default_starts() -> Vec<(String, f64, f64, f64, f64)> {
+    vec![
+        ("thesis".into(), 30.0, 300.0, 1.45, 0.1),
+        ("near".into(), f64::NAN, f64::NAN, 1.52, 0.1),
+        ("far".into(), 200.0, 3000.0, 1.6, 0.5),
+    ]
+}
+
+/// One fit of the study.
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    /// True σs (nm).
+    pub sigma_true: f64,
+    /// True thickness (nm).
+    pub thickness_true: f64,
+    /// Relative noise.
+    pub noise: f64,
+    /// Start label (`truth` for the reference).
+    pub start: String,
+    /// Method.
+    pub method: String,
+    /// Fitted σs (nm).
+    pub sigma_fit: f64,
+    /// Fitted thickness (nm).
+    pub thickness_fit: f64,
+    /// Fitted n_w.
+    pub n_w_fit: f64,
+    /// χ².
+    pub chi2: f64,
+    /// χ² of the reference (LM from the truth).
+    pub chi2_ref: f64,
+    /// Reached the reference optimum.
+    pub converged: bool,
+    /// Found a lower χ² than the reference.
+    pub better: bool,
+    /// The solver's own termination said success.
+    pub solver_success: bool,
+    /// Wall time (s).
+    pub seconds: f64,
+    /// Coded warnings raised, `;`-separated.
+    pub warnings: String,
+}
+
+/// One cell of the lc probe.
+#[derive(Clone, Debug, Serialize)]
+pub struct LcRow {
+    /// True σs (nm).
+    pub sigma_true: f64,
+    /// True thickness (nm).
+    pub thickness_true: f64,
+    /// Fitted lc (nm; truth 1200).
+    pub lc_fit: f64,
+    /// Its relative standard error (NaN when missing).
+    pub lc_rel_stderr: f64,
+    /// `lc_unidentifiable` raised.
+    pub warned: bool,
+}
+
+/// Per method and (σs, d): convergence rate and mean bias over noise levels and starts.
+#[derive(Clone, Debug, Serialize)]
+pub struct CellSummary {
+    /// Method.
+    pub method: String,
+    /// True σs (nm).
+    pub sigma_true: f64,
+    /// True thickness (nm).
+    pub thickness_true: f64,
+    /// Fraction of runs that converged.
+    pub convergence: f64,
+    /// Mean σ̂ − σ over the runs (nm).
+    pub sigma_bias: f64,
+    /// Median |d̂ − d| over the runs (nm).
+    pub thickness_abs_err: f64,
+    /// Median wall time per fit (s).
+    pub median_seconds: f64,
+}
+
+/// The study's result.
+#[derive(Clone, Debug, Serialize)]
+pub struct Stability {
+    /// The grid.
+    pub grid: Grid,
+    /// Every fit.
+    pub rows: Vec<Row>,
+    /// The lc probe.
+    pub lc: Vec<LcRow>,
+    /// Per-method summaries.
+    pub cells: Vec<CellSummary>,
+    /// Wall time (s).
+    pub seconds: f64,
+    /// Files written.
+    pub files: Vec<String>,
+}
+
+fn species(sigma: f64, d: f64) -> Species {
+    Species {
+        name: "grid",
+        sigma_mean: sigma,
+        sigma_sd: 0.0,
+        sigma_range: (sigma, sigma),
+        thickness_nm: d,
+    }
+}
+
+fn seed_of(seed: u64, a: usize, b: usize, c: usize) -> u64 {
+    let mut z = seed
+        ^ ((a as u64) << 40)
+        ^ ((b as u64) << 20)
+        ^ (c as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The study's fit set-up on top of the thesis one: d and n_w free as well.
+fn study_spec(base: &FitSpec, lc_free: bool, d_free: bool) -> FitSpec {
+    let mut s = base.clone();
+    let mut free = vec!["n_w"];
+    if d_free {
+        free.push("thickness_nm");
+        s.bounds.push(("thickness_nm".into(), 0.0, 6000.0));
+    }
+    if lc_free {
+        free.push("lc_nm");
+    }
+    s.fixed.retain(|(n, _)| !free.contains(&n.as_str()));
+    s.free.extend(free.iter().map(|n| n.to_string()));
+    // σs bounds wide enough for the grid's ends (the thesis box is 10–250 nm).
+    s.bounds.retain(|b| b.0 != "sigma_nm");
+    s.bounds.push(("sigma_nm".into(), 1.0, 400.0));
+    s.bounds.push(("n_w".into(), 1.3, 1.8));
+    if lc_free {
+        s.bounds.push(("lc_nm".into(), 100.0, 20000.0));
+    }
+    s
+}
+
+fn with_start(s: &FitSpec, sigma: f64, d: f64, nw: f64, c: f64, lc: Option<f64>) -> FitSpec {
+    let mut s = s.clone();
+    s.start = vec![
+        ("sigma_nm".into(), sigma),
+        ("n_w".into(), nw),
+        ("k_l".into(), c),
+    ];
+    if s.free.iter().any(|n| n == "thickness_nm") {
+        s.start.push(("thickness_nm".into(), d));
+    }
+    if let Some(l) = lc {
+        s.start.push(("lc_nm".into(), l));
+    }
+    s
+}
+
+fn value(f: &FitSummary, n: &str) -> f64 {
+    f.params
+        .iter()
+        .find(|p| p.name == n)
+        .map_or(f64::NAN, |p| p.value)
+}
+
+fn stderr(f: &FitSummary, n: &str) -> Option<f64> {
+    f.params.iter().find(|p| p.name == n).and_then(|p| p.stderr)
+}
+
+fn codes(f: &FitSummary) -> String {
+    let mut c: Vec<&str> = f.coded_warnings.iter().map(|w| w.code).collect();
+    c.dedup();
+    c.join(";")
+}
+
+fn run_method(
+    m: &Arc<dyn Model>,
+    method: &str,
+    obs: Vec<crate::problem::Observation>,
+    spec: &FitSpec,
+) -> Result<FitSummary, String> {
+    match method {
+        "lm" => fit_lm(m.clone(), obs, spec),
+        "lbfgs" => fit_other(m.clone(), obs, spec, &OtherSolver::lbfgs()),
+        "nelder-mead" => fit_other(m.clone(), obs, spec, &OtherSolver::nelder_mead()),
+        "pso" => fit_other(m.clone(), obs, spec, &OtherSolver::particle_swarm()),
+        o => {
+            return Err(format!(
+                "method `{o}`: choose lm, lbfgs, nelder-mead or pso"
+            ))
+        }
+    }
+    .map_err(|e| e.to_string())
+}
+
+/// Run the study on `grid`, writing `stability.csv`, `stability_lc.csv`, `stability_cells.csv`
+/// and the heat maps into `out_dir`.
+///
+/// # Errors
+/// A bad grid, I/O, a set-up failure, in words.
+pub fn run(grid: &Grid, out_dir: &Path) -> Result<Stability, String> {
+    if grid.sigma_nm.is_empty() || grid.thickness_nm.is_empty() || grid.noise.is_empty() {
+        return Err("empty grid".into());
+    }
+    let t0 = std::time::Instant::now();
+    std::fs::create_dir_all(out_dir).map_err(|e| format!("`{}`: {e}", out_dir.display()))?;
+    let reg = Registry::builtin().map_err(|e| e.to_string())?;
+    let mirror = reg.get("leaf_mirror").map_err(|e| e.to_string())?;
+    let c = diffuse_c(&reg, &BANDS)?;
+    let cells: Vec<(usize, usize, usize)> = (0..grid.sigma_nm.len())
+        .flat_map(|a| {
+            (0..grid.thickness_nm.len())
+                .flat_map(move |b| (0..grid.noise.len()).map(move |n| (a, b, n)))
+        })
+        .collect();
+    let per_cell: Vec<Result<Vec<Row>, String>> = cells
+        .par_iter()
+        .map(|&(a, b, n)| {
+            let (sig, d, noise) = (grid.sigma_nm[a], grid.thickness_nm[b], grid.noise[n]);
+            let sp = species(sig, d);
+            let (_, obs, base) =
+                simulate_leaf(&mirror, &c, &sp, &BANDS, noise, seed_of(grid.seed, a, b, n))?;
+            let mut rows = Vec::new();
+            for d_free in [true, false] {
+                let suffix = if d_free { "" } else { "/d-fixed" };
+                let methods: Vec<&String> = grid
+                    .methods
+                    .iter()
+                    .filter(|m| m.ends_with("/d-fixed") != d_free)
+                    .collect();
+                if methods.is_empty() {
+                    continue;
+                }
+                let spec = study_spec(&base, false, d_free);
+                let t = std::time::Instant::now();
+                let reference = fit_lm(
+                    mirror.clone(),
+                    obs.clone(),
+                    &with_start(&spec, sig, d, 1.5, 0.1, None),
+                )
+                .map_err(|e| e.to_string())?;
+                let ref_seconds = t.elapsed().as_secs_f64();
+                let (s_ref, d_ref, chi_ref) = (
+                    value(&reference, "sigma_nm"),
+                    if d_free {
+                        value(&reference, "thickness_nm")
+                    } else {
+                        d
+                    },
+                    reference.chi2,
+                );
+                let (se_s, se_d) = (
+                    stderr(&reference, "sigma_nm").unwrap_or(0.0),
+                    stderr(&reference, "thickness_nm").unwrap_or(0.0),
+                );
+                rows.push(Row {
+                    sigma_true: sig,
+                    thickness_true: d,
+                    noise,
+                    start: "truth".into(),
+                    method: format!("lm{suffix}"),
+                    sigma_fit: s_ref,
+                    thickness_fit: d_ref,
+                    n_w_fit: value(&reference, "n_w"),
+                    chi2: chi_ref,
+                    chi2_ref: chi_ref,
+                    converged: true,
+                    better: false,
+                    solver_success: reference.success,
+                    seconds: ref_seconds,
+                    warnings: codes(&reference),
+                });
+                for (label, s0, d0, nw0, c0) in &grid.starts {
+                    // "near": 20 % off the truth in σs, +60 nm in d.
+                    let (s0, d0) = if s0.is_nan() {
+                        ((1.2 * sig).clamp(1.0, 400.0), (d + 60.0).min(6000.0))
+                    } else {
+                        (*s0, *d0)
+                    };
+                    let st = with_start(&spec, s0, d0, *nw0, *c0, None);
+                    for method in &methods {
+                        let solver = method.trim_end_matches("/d-fixed");
+                        let t = std::time::Instant::now();
+                        let f = run_method(&mirror, solver, obs.clone(), &st)?;
+                        let seconds = t.elapsed().as_secs_f64();
+                        let sf = value(&f, "sigma_nm");
+                        let df = if d_free { value(&f, "thickness_nm") } else { d };
+                        let tol = 1e-4 * chi_ref + 1e-3;
+                        let better = f.chi2 < chi_ref - tol;
+                        let same = (f.chi2 - chi_ref).abs() <= tol
+                            && (sf - s_ref).abs() <= (2.0 * se_s).max(1e-3 * s_ref)
+                            && (df - d_ref).abs() <= (2.0 * se_d).max(0.5);
+                        rows.push(Row {
+                            sigma_true: sig,
+                            thickness_true: d,
+                            noise,
+                            start: label.clone(),
+                            method: method.to_string(),
+                            sigma_fit: sf,
+                            thickness_fit: df,
+                            n_w_fit: value(&f, "n_w"),
+                            chi2: f.chi2,
+                            chi2_ref: chi_ref,
+                            converged: same || better,
+                            better,
+                            solver_success: f.success,
+                            seconds,
+                            warnings: codes(&f),
+                        });
+                    }
+                }
+            }
+            Ok(rows)
+        })
+        .collect();
+    let mut rows = Vec::new();
+    for r in per_cell {
+        rows.extend(r?);
+    }
+    // lc probe: lowest noise, LM from the truth with lc free.
+    let lc_cells: Vec<(usize, usize)> = (0..grid.sigma_nm.len())
+        .flat_map(|a| (0..grid.thickness_nm.len()).map(move |b| (a, b)))
+        .collect();
+    let lc: Vec<Result<LcRow, String>> = lc_cells
+        .par_iter()
+        .map(|&(a, b)| {
+            let (sig, d) = (grid.sigma_nm[a], grid.thickness_nm[b]);
+            let noise = grid.noise[0];
+            let (_, obs, base) = simulate_leaf(
+                &mirror,
+                &c,
+                &species(sig, d),
+                &BANDS,
+                noise,
+                seed_of(grid.seed, a, b, 0),
+            )?;
+            let spec = with_start(
+                &study_spec(&base, true, true),
+                sig,
+                d,
+                1.5,
+                0.1,
+                Some(1200.0),
+            );
+            let f = fit_lm(mirror.clone(), obs, &spec).map_err(|e| e.to_string())?;
+            let lcv = value(&f, "lc_nm");
+            Ok(LcRow {
+                sigma_true: sig,
+                thickness_true: d,
+                lc_fit: lcv,
+                lc_rel_stderr: stderr(&f, "lc_nm").map_or(f64::NAN, |s| s / lcv),
+                warned: f
+                    .coded_warnings
+                    .iter()
+                    .any(|w| w.code == crate::fit_warnings::LC_UNIDENTIFIABLE),
+            })
+        })
+        .collect();
+    let lc: Vec<LcRow> = lc.into_iter().collect::<Result<_, _>>()?;
+    let mut summaries = Vec::new();
+    for method in &grid.methods {
+        for &sig in &grid.sigma_nm {
+            for &d in &grid.thickness_nm {
+                let rs: Vec<&Row> = rows
+                    .iter()
+                    .filter(|r| {
+                        r.method == *method
+                            && r.start != "truth"
+                            && r.sigma_true == sig
+                            && r.thickness_true == d
+                    })
+                    .collect();
+                let n = rs.len().max(1) as f64;
+                let mut derr: Vec<f64> = rs
+                    .iter()
+                    .map(|r| (r.thickness_fit - r.thickness_true).abs())
+                    .collect();
+                derr.sort_by(f64::total_cmp);
+                let mut secs: Vec<f64> = rs.iter().map(|r| r.seconds).collect();
+                secs.sort_by(f64::total_cmp);
+                summaries.push(CellSummary {
+                    method: method.clone(),
+                    sigma_true: sig,
+                    thickness_true: d,
+                    convergence: rs.iter().filter(|r| r.converged).count() as f64 / n,
+                    sigma_bias: rs.iter().map(|r| r.sigma_fit - r.sigma_true).sum::<f64>() / n,
+                    thickness_abs_err: derr.get(derr.len() / 2).copied().unwrap_or(f64::NAN),
+                    median_seconds: secs.get(secs.len() / 2).copied().unwrap_or(f64::NAN),
+                });
+            }
+        }
+    }
+    let mut out = Stability {
+        grid: grid.clone(),
+        rows,
+        lc,
+        cells: summaries,
+        seconds: t0.elapsed().as_secs_f64(),
+        files: Vec::new(),
+    };
+    out.files = out.write(out_dir)?;
+    Ok(out)
+}
+
+impl Stability {
+    /// Every fit as CSV.
+    pub fn csv(&self) -> String {
+        let mut s = String::from(
+            "# generated by `cuticle study stability`; do not edit\n\
+             sigma_true_nm,thickness_true_nm,noise,start,method,sigma_fit_nm,thickness_fit_nm,n_w_fit,chi2,chi2_ref,converged,better,solver_success,seconds,warnings\n",
+        );
+        for r in &self.rows {
+            s.push_str(&format!(
+                "{:?},{:?},{:?},{},{},{:?},{:?},{:?},{:?},{:?},{},{},{},{:?},{}\n",
+                r.sigma_true,
+                r.thickness_true,
+                r.noise,
+                r.start,
+                r.method,
+                r.sigma_fit,
+                r.thickness_fit,
+                r.n_w_fit,
+                r.chi2,
+                r.chi2_ref,
+                r.converged,
+                r.better,
+                r.solver_success,
+                r.seconds,
+                r.warnings
+            ));
+        }
+        s
+    }
+
+    /// Per-method cell summaries as CSV.
+    pub fn cells_csv(&self) -> String {
+        let mut s = String::from(
+            "# generated by `cuticle study stability`; do not edit\n\
+             method,sigma_true_nm,thickness_true_nm,convergence,sigma_bias_nm,thickness_median_abs_err_nm,median_seconds\n",
+        );
+        for c in &self.cells {
+            s.push_str(&format!(
+                "{},{:?},{:?},{:?},{:?},{:?},{:?}\n",
+                c.method,
+                c.sigma_true,
+                c.thickness_true,
+                c.convergence,
+                c.sigma_bias,
+                c.thickness_abs_err,
+                c.median_seconds
+            ));
+        }
+        s
+    }
+
+    /// The lc probe as CSV.
+    pub fn lc_csv(&self) -> String {
+        let mut s = String::from(
+            "# generated by `cuticle study stability`; do not edit\n\
+             sigma_true_nm,thickness_true_nm,lc_fit_nm,lc_rel_stderr,lc_unidentifiable\n",
+        );
+        for r in &self.lc {
+            s.push_str(&format!(
+                "{:?},{:?},{:?},{:?},{}\n",
+                r.sigma_true, r.thickness_true, r.lc_fit, r.lc_rel_stderr, r.warned
+            ));
+        }
+        s
+    }
+
+    /// How often each coded warning fired at the reference optimum, per (σs, d) (text).
+    pub fn warning_map(&self) -> String {
+        let mut s = String::new();
+        for code in [
+            crate::fit_warnings::THICKNESS_MULTIMODAL,
+            crate::fit_warnings::NW_KL_CORRELATED,
+            crate::fit_warnings::AT_BOUND,
+            crate::fit_warnings::UNIDENTIFIABLE,
+        ] {
+            let hits: Vec<String> = self
+                .rows
+                .iter()
+                .filter(|r| {
+                    r.start == "truth"
+                        && r.method == "lm"
+                        && r.warnings.split(';').any(|w| w == code)
+                })
+                .map(|r| {
+                    format!(
+                        "(σs {}, d {}, noise {})",
+                        r.sigma_true, r.thickness_true, r.noise
+                    )
+                })
+                .collect();
+            s.push_str(&format!(
+                "{code}: {} of {} reference fits{}\n",
+                hits.len(),
+                self.rows
+                    .iter()
+                    .filter(|r| r.start == "truth" && r.method == "lm")
+                    .count(),
+                if hits.is_empty() {
+                    String::new()
+                } else {
+                    format!(": {}", hits.join(" "))
+                }
+            ));
+        }
+        let lc_w: Vec<String> = self
+            .lc
+            .iter()
+            .filter(|r| r.warned)
+            .map(|r| format!("(σs {}, d {})", r.sigma_true, r.thickness_true))
+            .collect();
+        s.push_str(&format!(
+            "lc_unidentifiable (lc free): {} of {}{}\n",
+            lc_w.len(),
+            self.lc.len(),
+            if lc_w.is_empty() {
+                String::new()
+            } else {
+                format!(": {}", lc_w.join(" "))
+            }
+        ));
+        s
+    }
+
+    /// The summary for a person.
+    pub fn text(&self) -> String {
+        let g = &self.grid;
+        let mut s = format!(
+            "stability study: σs {:?} nm × d {:?} nm × noise {:?} × {} starts, methods {}; {} fits, {:.1} s\n",
+            g.sigma_nm,
+            g.thickness_nm,
+            g.noise,
+            g.starts.len(),
+            g.methods.join(", "),
+            self.rows.len(),
+            self.seconds
+        );
+        for m in &g.methods {
+            s.push_str(&format!(
+                "\n{m}: convergence rate (rows d nm, columns σs nm), over noise levels and starts\n{:>8}",
+                "d \\ σs"
+            ));
+            for sig in &g.sigma_nm {
+                s.push_str(&format!(" {sig:>7}"));
+            }
+            s.push('\n');
+            for &d in &g.thickness_nm {
+                s.push_str(&format!("{d:>8}"));
+                for &sig in &g.sigma_nm {
+                    let c = self
+                        .cells
+                        .iter()
+                        .find(|c| c.method == *m && c.sigma_true == sig && c.thickness_true == d)
+                        .map_or(f64::NAN, |c| c.convergence);
+                    s.push_str(&format!(" {c:>7.2}"));
+                }
+                s.push('\n');
+            }
+            let secs: Vec<f64> = self
+                .rows
+                .iter()
+                .filter(|r| r.method == *m && r.start != "truth")
+                .map(|r| r.seconds)
+                .collect();
+            let mut sorted = secs.clone();
+            sorted.sort_by(f64::total_cmp);
+            s.push_str(&format!(
+                "median time per fit {:.4} s\n",
+                sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN)
+            ));
+        }
+        s.push_str("\nwarnings at the reference optimum:\n");
+        s.push_str(&self.warning_map());
+        s
+    }
+
+    fn write(&self, dir: &Path) -> Result<Vec<String>, String> {
+        let mut files: Vec<PathBuf> = Vec::new();
+        for (name, text) in [
+            ("stability.csv", self.csv()),
+            ("stability_cells.csv", self.cells_csv()),
+            ("stability_lc.csv", self.lc_csv()),
+        ] {
+            let p = dir.join(name);
+            crate::data::write_atomic(&p, text.as_bytes())
+                .map_err(|e| format!("`{}`: {e}", p.display()))?;
+            files.push(p);
+        }
+        #[cfg(feature = "plot")]
+        {
+            use crate::plot::heatmap::{heatmap, HeatMap};
+            let g = &self.grid;
+            let xt: Vec<String> = g.sigma_nm.iter().map(|v| format!("{v}")).collect();
+            let yt: Vec<String> = g.thickness_nm.iter().map(|v| format!("{v}")).collect();
+            let grid_of = |m: &str, f: &dyn Fn(&CellSummary) -> f64| -> Vec<Vec<f64>> {
+                g.thickness_nm
+                    .iter()
+                    .map(|&d| {
+                        g.sigma_nm
+                            .iter()
+                            .map(|&sig| {
+                                self.cells
+                                    .iter()
+                                    .find(|c| {
+                                        c.method == m
+                                            && c.sigma_true == sig
+                                            && c.thickness_true == d
+                                    })
+                                    .map_or(f64::NAN, f)
+                            })
+                            .collect()
+                    })
+                    .collect()
+            };
+            for m in &g.methods {
+                let conv = HeatMap {
+                    title: format!("{m}: convergence rate to the truth's optimum"),
+                    x_label: "true σs (nm)".into(),
+                    y_label: "true wax thickness d (nm)".into(),
+                    x_ticks: xt.clone(),
+                    y_ticks: yt.clone(),
+                    values: grid_of(m, &|c| c.convergence),
+                    range: (0.0, 1.0),
+                    diverging: false,
+                    decimals: 2,
+                };
+                let name = m.replace('/', "-");
+                let stem = dir.join(format!("stability_{name}_convergence"));
+                files.extend(heatmap(&stem, &conv).map_err(|e| e.to_string())?);
+                let bias = grid_of(m, &|c| c.sigma_bias);
+                let lim = bias
+                    .iter()
+                    .flatten()
+                    .filter(|v| v.is_finite())
+                    .fold(1.0f64, |a, v| a.max(v.abs()));
+                let b = HeatMap {
+                    title: format!("{m}: mean bias of σs (nm)"),
+                    values: bias,
+                    range: (-lim, lim),
+                    diverging: true,
+                    decimals: 1,
+                    ..conv
+                };
+                let stem = dir.join(format!("stability_{name}_sigma_bias"));
+                files.extend(heatmap(&stem, &b).map_err(|e| e.to_string())?);
+            }
+        }
+        Ok(files.iter().map(|p| p.display().to_string()).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stability_quick_grid_runs_end_to_end_and_lm_from_near_converges() {
+        let dir = std::env::temp_dir().join(format!("cuticle-stab-{}", std::process::id()));
+        let r = run(&Grid::quick(3), &dir).unwrap();
+        // 4 cells × (reference + 2 starts × 2 methods).
+        assert_eq!(r.rows.len(), 4 * 5);
+        assert_eq!(r.cells.len(), 2 * 4);
+        assert_eq!(r.lc.len(), 4);
+        for f in &r.files {
+            assert!(Path::new(f).exists(), "{f}");
+        }
+        assert!(r
+            .files
+            .iter()
+            .any(|f| f.ends_with("stability_lm_convergence.png")));
+        // LM from 20 % off the truth reaches the truth's optimum everywhere on this grid.
+        for row in r
+            .rows
+            .iter()
+            .filter(|r| r.method == "lm" && r.start == "near")
+        {
+            assert!(row.converged, "{row:?}");
+        }
+        println!("{}", r.text());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// The committed study (`validation/stability/`); run with `--ignored` (minutes).
+    #[test]
+    #[ignore]
+    fn stability_full_study() {
+        let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("validation/stability");
+        let r = run(&Grid::full(1), &dir).unwrap();
+        println!("{}", r.text());
+    }
+}
