@@ -205,7 +205,8 @@ fn chi2(prob: &FitProblem, x: &[f64], r: &mut [f64]) -> f64 {
 fn thickness_check(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
     let k = prob.names().iter().position(|n| n == "thickness_nm")?;
     let (lo, hi) = (prob.lower()[k], prob.upper()[k]);
-    if !(lo.is_finite() && hi.is_finite() && hi > lo) || !rep.chi2.is_finite() {
+    let usable = lo.is_finite() && hi.is_finite() && hi > lo && rep.chi2.is_finite();
+    if !usable {
         return None;
     }
     let bands = prob.bands();
@@ -460,15 +461,16 @@ mod tests {
         // σs = 250 nm: A = exp(−(4π cosθ σ/λ)²) ≈ 0, only the diffuse part is left, where n_w
         // enters through (1 − F(θi))·t21(θr) next to c(λ). In the p channel at angles around
         // Brewster's (56°), t21^p ≈ 1 and (1 − F) changes with n_w by an almost constant
-        // factor: n_w and c(λ) trade off. (Measured: with s and p at one band on 54–58° the
-        // correlation is 0.89; on the whole plan at four bands 0.72.)
+        // factor: n_w and c(λ) trade off (ρ depends on the Jacobian only; 0.2 % noise keeps n_w
+        // off its bounds). Measured: with s and p at one band on 54–58° the correlation is
+        // 0.89; on the whole plan at four bands 0.72.
         let near: Vec<f64> = (0..5).map(|i| 54.0 + 1.0 * i as f64).collect();
         let (obs, mut spec) = setup_at(
             &[("sigma_nm", 250.0)],
             &[550.0],
             &near,
             &["brf_p"],
-            0.02,
+            0.002,
             &["n_w"],
             &b,
         );
