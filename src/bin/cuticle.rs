@@ -39,18 +39,22 @@ enum ListFormat {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// The main job on an embedded default: a virtual coffee leaf measured in mirror mode
-    /// (thesis plan, seeded noise) and fitted; writes CSV/JSON and report.md.
+    /// The main job on embedded inputs: a virtual coffee leaf (thesis values) measured by the
+    /// simulated instrument on the thesis mirror and BRF plans, reduced, fitted, sampled and
+    /// compared; writes the datasets, figures and report.md.
     Demo {
         /// Output folder.
         #[arg(long, default_value = "cuticle-demo")]
         out: PathBuf,
-        /// Noise seed.
+        /// Seed of the simulated instrument's noise and of the samplers.
         #[arg(long, default_value_t = 2017)]
         seed: u64,
-        /// Relative noise of each measured value.
-        #[arg(long, default_value_t = 0.02)]
-        noise: f64,
+        /// Short scans (4 mirror bands, 2 BRF bands) for a first look.
+        #[arg(long)]
+        quick: bool,
+        /// Keep the RUN folders (camera frames, ≈ 1.3 MB each) in OUT/runs/.
+        #[arg(long)]
+        keep_runs: bool,
     },
     /// Run a scan plan on a device (`sim`, `marlin:PORT`, `marlin-sim:PORT`) into a RUN folder.
     /// Prints frames, estimated duration and disk use first; resumes a partial RUN folder.
@@ -232,6 +236,12 @@ enum Cmd {
         /// Output format.
         #[arg(long, value_enum, default_value = "text")]
         format: ListFormat,
+    },
+    /// Figures of a BRF scan: `plot brf` (polar maps of total, polarized and unpolarized BRF
+    /// over the hemisphere, measured and/or modelled) and `plot dhrf` (DHRF against PROSPECT-D).
+    Plot {
+        #[command(subcommand)]
+        what: PlotCmd,
     },
     /// Evaluate a model over parameter sets × geometries (CSV or JSON, full f64 precision).
     Eval {
@@ -449,6 +459,61 @@ enum RuleArg {
 }
 
 #[derive(Subcommand)]
+enum PlotCmd {
+    /// Polar maps (radius θr, angle φ, colour BRF) of the total, polarized and unpolarized BRF
+    /// at one θi and band: of a dataset's BRF rows, of a model (`--model ID --set NAME=VALUE`),
+    /// or both side by side (one colour scale per part). Writes STEM.png and STEM.svg.
+    Brf {
+        /// Dataset folder or CSV with BRF rows (channels total/pol/unpol, stokes_*, or alpha*).
+        dataset: Option<PathBuf>,
+        /// Registry model to map (e.g. leaf_brf_ghs, leaf_brf_ct).
+        #[arg(long)]
+        model: Option<String>,
+        /// Model parameter: NAME=VALUE, repeatable or comma separated; the rest take defaults.
+        #[arg(long = "set", value_name = "NAME=VALUE", value_delimiter = ',')]
+        set: Vec<String>,
+        /// Illumination zenith θi (deg).
+        #[arg(long)]
+        theta_i: f64,
+        /// Band λ (nm).
+        #[arg(long)]
+        band: f64,
+        /// Leaf id, when the dataset holds several.
+        #[arg(long)]
+        leaf: Option<String>,
+        /// Logarithmic colour scale (a narrow specular lobe over a dim diffuse field).
+        #[arg(long)]
+        log: bool,
+        /// Output stem: STEM.png and STEM.svg.
+        #[arg(long, value_name = "STEM")]
+        out: PathBuf,
+    },
+    /// DHRF spectra (total, polarized, unpolarized ± σ) of a dataset at one θi against the
+    /// PROSPECT-D reflectance: given (`--prospect n=1.8,cab=50`) or fitted to the unpolarized
+    /// DHRF (default: N, Cab, Car free). DHRF rows are read, or integrated from BRF rows (T6).
+    Dhrf {
+        /// Dataset folder or CSV (a reduced BRF scan).
+        dataset: PathBuf,
+        /// Illumination zenith θi (deg); default the smallest in the dataset.
+        #[arg(long)]
+        theta_i: Option<f64>,
+        /// PROSPECT-D values: NAME=VALUE, repeatable or comma separated (held, not fitted).
+        #[arg(long, value_name = "NAME=VALUE", value_delimiter = ',')]
+        prospect: Vec<String>,
+        /// PROSPECT-D parameters to fit (comma separated); default n,cab,car without
+        /// --prospect, none with it.
+        #[arg(long = "prospect-fit", value_delimiter = ',')]
+        prospect_fit: Vec<String>,
+        /// Leaf id, when the dataset holds several.
+        #[arg(long)]
+        leaf: Option<String>,
+        /// Output stem: STEM.png and STEM.svg.
+        #[arg(long, value_name = "STEM")]
+        out: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
 enum ShowCmd {
     /// Parameter table (name, symbol, unit, default, range, doc) and outputs of one model.
     Show {
@@ -547,16 +612,17 @@ fn channel_set(
 fn run(cli: Cli) -> Result<()> {
     let reg = registry(&cli.composites)?;
     match cli.cmd {
-        Cmd::Demo { out, seed, noise } => {
-            if !(noise.is_finite() && noise > 0.0 && noise < 1.0) {
-                anyhow::bail!(
-                    "--noise {noise}: give the relative noise as a fraction in (0, 1), e.g. 0.02"
-                );
-            }
+        Cmd::Demo {
+            out,
+            seed,
+            quick,
+            keep_runs,
+        } => {
             let opts = cuticle::demo::DemoOptions {
                 out_dir: out,
                 seed,
-                noise_rel: noise,
+                quick,
+                keep_runs,
             };
             let t0 = std::time::Instant::now();
             let s = cuticle::demo::run_demo(&opts)?;
@@ -1119,6 +1185,7 @@ fn run(cli: Cli) -> Result<()> {
                 )?,
             }
         }
+        Cmd::Plot { what } => plot(&reg, what)?,
         Cmd::Eval {
             model,
             set,
@@ -1188,6 +1255,100 @@ fn run(cli: Cli) -> Result<()> {
                         Err(e) => return Err(e.into()),
                     }
                 }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `cuticle plot brf|dhrf`.
+fn plot(reg: &Registry, what: PlotCmd) -> Result<()> {
+    use cuticle::plot::brf::{plot_brf, plot_dhrf, ProspectChoice};
+    let assignments = |v: &[String]| -> Result<Vec<(String, f64)>> {
+        Ok(v.iter()
+            .map(|s| parse_assignment(s))
+            .collect::<Result<Vec<_>, _>>()?)
+    };
+    let load = |p: &Path| cuticle::data::Dataset::load(p);
+    match what {
+        PlotCmd::Brf {
+            dataset,
+            model,
+            set,
+            theta_i,
+            band,
+            leaf,
+            log,
+            out,
+        } => {
+            if model.is_none() && !set.is_empty() {
+                anyhow::bail!("--set needs --model ID (the model whose parameters they are)");
+            }
+            if dataset.is_none() && model.is_none() {
+                anyhow::bail!("give a DATASET, a --model ID, or both");
+            }
+            let ds = dataset.as_deref().map(load).transpose()?;
+            let sets = assignments(&set)?;
+            let files = plot_brf(
+                reg,
+                ds.as_ref(),
+                leaf.as_deref(),
+                model.as_deref().map(|m| (m, sets.as_slice())),
+                theta_i,
+                band,
+                log,
+                &out,
+            )?;
+            for f in files {
+                println!("wrote {}", f.display());
+            }
+        }
+        PlotCmd::Dhrf {
+            dataset,
+            theta_i,
+            prospect,
+            prospect_fit,
+            leaf,
+            out,
+        } => {
+            let ds = load(&dataset)?;
+            let given = assignments(&prospect)?;
+            let choice = if prospect_fit.is_empty() && !given.is_empty() {
+                ProspectChoice::Given(given)
+            } else if prospect_fit.is_empty() {
+                ProspectChoice::default()
+            } else {
+                ProspectChoice::Fit {
+                    free: prospect_fit,
+                    fixed: given,
+                }
+            };
+            let fig = plot_dhrf(reg, &ds, leaf.as_deref(), theta_i, &choice, &out)?;
+            let p: Vec<String> = fig
+                .prospect
+                .iter()
+                .map(|(n, v, se)| match se {
+                    Some(s) => format!("{n} = {v:.4} ± {s:.2e}"),
+                    None => format!("{n} = {v:.4}"),
+                })
+                .collect();
+            println!(
+                "leaf `{}`, θi = {}°: {} bands{}; PROSPECT-D {} ({}); RMSE vs {} = {:.4}",
+                fig.spectra.leaf_id,
+                fig.spectra.theta_i_deg,
+                fig.spectra.total.len().max(fig.spectra.unpol.len()),
+                if fig.spectra.integrated_here {
+                    " (DHRF integrated from the BRF rows)"
+                } else {
+                    ""
+                },
+                if fig.fitted { "fitted" } else { "given" },
+                p.join(", "),
+                fig.compared,
+                fig.rmse
+            );
+            for f in &fig.files {
+                println!("wrote {}", f.display());
             }
         }
     }

@@ -1,5 +1,6 @@
 //! The report figures: fit curves with error bars and a residual panel (mirror curves, s and
-//! p), MCMC traces, and the corner plot of a posterior. PNG and SVG, written atomically.
+//! p), MCMC traces, the corner plot of a posterior, and measured spectra against model curves
+//! (DHRF against PROSPECT-D). PNG and SVG, written atomically.
 
 use super::{write_png_svg, PlotError, COLORS};
 use plotters::coord::Shift;
@@ -428,6 +429,152 @@ pub fn corner_chart(
                 names,
                 samples,
                 truth,
+            )
+        }
+    })
+}
+
+/// Measured points with error bars, e.g. a DHRF spectrum.
+#[derive(Clone, Debug)]
+pub struct ErrorSeries {
+    /// Legend label.
+    pub label: String,
+    /// Abscissa (e.g. λ, nm).
+    pub x: Vec<f64>,
+    /// Values.
+    pub y: Vec<f64>,
+    /// Their standard deviations.
+    pub sigma: Vec<f64>,
+}
+
+fn spectrum_panel<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    measured: &[ErrorSeries],
+    curves: &[super::Series],
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let (x0, x1) = finite_range(
+        measured
+            .iter()
+            .flat_map(|m| m.x.iter().copied())
+            .chain(curves.iter().flat_map(|c| c.points.iter().map(|p| p.0))),
+    );
+    let (y0, y1) = finite_range(
+        measured
+            .iter()
+            .flat_map(|m| {
+                m.y.iter()
+                    .zip(&m.sigma)
+                    .flat_map(|(y, s)| [y - s, y + s])
+                    .collect::<Vec<_>>()
+            })
+            .chain(curves.iter().flat_map(|c| c.points.iter().map(|p| p.1)))
+            .chain([0.0]),
+    );
+    // Head room above the data for the legend (upper left), so it hides no point.
+    let y1 = y1 + 0.3 * (y1 - y0.max(0.0));
+    let mut ch = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x0..x1, y0.max(0.0)..y1)
+        .map_err(e)?;
+    ch.configure_mesh()
+        .label_style(("sans-serif", 13))
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .draw()
+        .map_err(e)?;
+    for (i, c) in curves.iter().enumerate() {
+        let col = COLORS[(i + measured.len()) % COLORS.len()];
+        let pts: Vec<(f64, f64)> = c
+            .points
+            .iter()
+            .copied()
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+            .collect();
+        ch.draw_series(LineSeries::new(pts, col.stroke_width(2)))
+            .map_err(e)?
+            .label(c.label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2)));
+    }
+    for (i, m) in measured.iter().enumerate() {
+        let col = COLORS[i % COLORS.len()];
+        let ok = |x: f64, y: f64, s: f64| x.is_finite() && y.is_finite() && s.is_finite();
+        ch.draw_series(
+            m.x.iter()
+                .zip(m.y.iter().zip(&m.sigma))
+                .filter(|&(&x, (&y, &s))| ok(x, y, s))
+                .map(|(&x, (&y, &s))| ErrorBar::new_vertical(x, y - s, y, y + s, col.filled(), 6)),
+        )
+        .map_err(e)?;
+        ch.draw_series(
+            m.x.iter()
+                .zip(&m.y)
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .map(|(&x, &y)| Circle::new((x, y), 4, col.filled())),
+        )
+        .map_err(e)?
+        .label(m.label.as_str())
+        .legend(move |(x, y)| Circle::new((x + 9, y), 4, col.filled()));
+    }
+    ch.configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+/// Measured spectra (points ± σ) against model curves (lines), to `stem.png` and `stem.svg`;
+/// the y axis starts at 0.
+///
+/// # Errors
+/// Nothing to draw, drawing or I/O failures; no partial file is left behind.
+pub fn spectrum_chart(
+    stem: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    measured: &[ErrorSeries],
+    curves: &[super::Series],
+) -> Result<[PathBuf; 2], PlotError> {
+    if measured.iter().all(|m| m.x.is_empty()) && curves.iter().all(|c| c.points.is_empty()) {
+        return Err(PlotError {
+            path: stem.display().to_string(),
+            message: "spectrum chart: no point to draw".into(),
+        });
+    }
+    let size = (900, 600);
+    write_png_svg(stem, |png, tmp| {
+        if png {
+            spectrum_panel(
+                BitMapBackend::new(tmp, size).into_drawing_area(),
+                title,
+                x_label,
+                y_label,
+                measured,
+                curves,
+            )
+        } else {
+            spectrum_panel(
+                SVGBackend::new(tmp, size).into_drawing_area(),
+                title,
+                x_label,
+                y_label,
+                measured,
+                curves,
             )
         }
     })

@@ -2,9 +2,13 @@
 //! (DejaVu Sans, `fonts/`), no fontconfig. Every chart is written atomically (temp + rename).
 //!
 //! [`line_chart`] draws named series of (x, y) points with optional log axes — the shape of the
-//! speed-versus-accuracy and fit charts; richer plots build on the same backend set-up.
+//! speed-versus-accuracy and fit charts; richer plots build on the same backend set-up:
+//! [`figures`] (fit curves, chains, spectra), [`polar`] (hemisphere maps) and [`brf`] (the
+//! `cuticle plot brf|dhrf` figures of datasets and models).
 
+pub mod brf;
 pub mod figures;
+pub mod polar;
 
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
