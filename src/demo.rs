@@ -482,7 +482,7 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
     let mut brf_md = String::new();
     #[cfg(feature = "plot")]
     {
-        use crate::plot::brf::{plot_brf, plot_dhrf, ProspectChoice};
+        use crate::plot::brf::{plot_brf, plot_dhrf, MapView, ProspectChoice};
         let t_fig = Instant::now();
         let ghs = reg.get("leaf_brf_ghs").map_err(|e| internal(&e))?;
         let sets: Vec<(String, f64)> = ghs
@@ -495,9 +495,11 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
             Some(&brf_ds),
             None,
             Some(("leaf_brf_ghs", &sets)),
-            BRF_THETA_I_DEG,
-            MAP_BAND_NM,
-            true,
+            &MapView {
+                theta_i_deg: BRF_THETA_I_DEG,
+                band_nm: MAP_BAND_NM,
+                log: true,
+            },
             &out.join("brf_map"),
         )
         .map_err(|e| internal(&e))?;

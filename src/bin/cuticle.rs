@@ -1263,7 +1263,7 @@ fn run(cli: Cli) -> Result<()> {
 
 /// `cuticle plot brf|dhrf`.
 fn plot(reg: &Registry, what: PlotCmd) -> Result<()> {
-    use cuticle::plot::brf::{plot_brf, plot_dhrf, ProspectChoice};
+    use cuticle::plot::brf::{plot_brf, plot_dhrf, MapView, ProspectChoice};
     let assignments = |v: &[String]| -> Result<Vec<(String, f64)>> {
         Ok(v.iter()
             .map(|s| parse_assignment(s))
@@ -1294,9 +1294,11 @@ fn plot(reg: &Registry, what: PlotCmd) -> Result<()> {
                 ds.as_ref(),
                 leaf.as_deref(),
                 model.as_deref().map(|m| (m, sets.as_slice())),
-                theta_i,
-                band,
-                log,
+                &MapView {
+                    theta_i_deg: theta_i,
+                    band_nm: band,
+                    log,
+                },
                 &out,
             )?;
             for f in files {

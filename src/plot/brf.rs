@@ -186,7 +186,8 @@ pub fn dataset_maps(
         )));
     }
     // Group by geometry.
-    let mut geo: BTreeMap<(i64, i64), (f64, f64, BTreeMap<Channel, f64>)> = BTreeMap::new();
+    type Channels = BTreeMap<Channel, f64>;
+    let mut geo: BTreeMap<(i64, i64), (f64, f64, Channels)> = BTreeMap::new();
     for &i in &rows {
         let (t, p) = (ds.theta_r_deg()[i], ds.phi_deg()[i]);
         let e = geo
@@ -789,10 +790,20 @@ pub fn dhrf_figure(
     })
 }
 
+/// Where and how [`plot_brf`] looks: incidence, band and colour scale.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MapView {
+    /// Illumination zenith θi (deg).
+    pub theta_i_deg: f64,
+    /// Band (nm).
+    pub band_nm: f64,
+    /// Logarithmic colour scale.
+    pub log: bool,
+}
+
 /// `cuticle plot brf`: the polar maps of a dataset's leaf (`dataset`, `leaf`), of a registry
 /// model with `--set` values (`model` = id and assignments; the rest at defaults), or of both
-/// side by side, at θi = `theta_i_deg` and band `band_nm`, to `stem.png/.svg` (`log`: a
-/// logarithmic colour scale). The model grid reaches as far in θr as the data (85° without
+/// side by side, at the [`MapView`]'s θi and band, to `stem.png/.svg`. The model grid reaches as far in θr as the data (85° without
 /// data).
 ///
 /// # Errors
@@ -803,11 +814,10 @@ pub fn plot_brf(
     dataset: Option<&Dataset>,
     leaf: Option<&str>,
     model: Option<(&str, &[(String, f64)])>,
-    theta_i_deg: f64,
-    band_nm: f64,
-    log: bool,
+    view: &MapView,
     stem: &Path,
 ) -> Result<[PathBuf; 2], FigureError> {
+    let (theta_i_deg, band_nm) = (view.theta_i_deg, view.band_nm);
     let (data, name) = match dataset {
         Some(ds) => {
             let l = pick_leaf(ds, leaf)?;
@@ -844,7 +854,7 @@ pub fn plot_brf(
         mm.as_ref().map(|(id, m)| (*id, m)),
         theta_i_deg,
         band_nm,
-        log,
+        view.log,
     )
 }
 
