@@ -99,16 +99,56 @@ pub fn surface_reflectance<T: Real>(
     // pair is a constant of that pass, so compute it in plain f64 (a film in dual arithmetic
     // costs ~2.5× its f64 value) — the same values, derivative exactly 0.
     if n_w.eps() == 0.0 && thickness_nm.eps() == 0.0 && n_sub.eps() == 0.0 && theta.eps() == 0.0 {
-        let (rs, rp) = surface_reflectance_of(
-            n_w.re(),
-            thickness_nm.re(),
-            n_sub.re(),
-            theta.re(),
-            lambda_nm,
-        );
+        let (nw, d, ns, th) = (n_w.re(), thickness_nm.re(), n_sub.re(), theta.re());
+        let (rs, rp) = if d > 0.0 {
+            film_memo(nw, d, ns, th, lambda_nm)
+        } else {
+            surface_reflectance_of(nw, d, ns, th, lambda_nm)
+        };
         return (T::cst(rs), T::cst(rp));
     }
     surface_reflectance_of(n_w, thickness_nm, n_sub, theta, lambda_nm)
+}
+
+/// The film pair (f64) through a small per-thread, 4-way set-associative memo keyed by the exact
+/// bits of (n_w, d, n_sub, θ, λ): the same numbers, computed once. A fit re-evaluates the same
+/// geometries every iteration and in every dual pass, and mirror models evaluate the film at
+/// θi for the specular term and again for the diffuse term's transmission; with the wax held
+/// (the thesis fit) each pair is then computed once per fit. A miss only recomputes; memory
+/// is fixed (1024 × 4 entries, 224 KiB per thread).
+fn film_memo(n_w: f64, d: f64, n_sub: f64, theta: f64, lambda_nm: f64) -> (f64, f64) {
+    use std::cell::RefCell;
+    const SETS: usize = 1024;
+    const WAYS: usize = 4;
+    type Key = [u64; 5];
+    type Set = [(Key, f64, f64); WAYS];
+    thread_local! {
+        // Key [0; 5] (d = 0) never occurs here (d > 0), so the initial entries never match.
+        static MEMO: RefCell<Box<[Set; SETS]>> =
+            RefCell::new(Box::new([[([0; 5], 0.0, 0.0); WAYS]; SETS]));
+    }
+    let key = [
+        n_w.to_bits(),
+        d.to_bits(),
+        n_sub.to_bits(),
+        theta.to_bits(),
+        lambda_nm.to_bits(),
+    ];
+    let h = key.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, k| {
+        (h ^ k).wrapping_mul(0x9e37_79b9_7f4a_7c15).rotate_left(23)
+    });
+    let set = (h >> (64 - SETS.trailing_zeros())) as usize;
+    MEMO.with(|m| {
+        let mut m = m.borrow_mut();
+        let ways = &mut m[set];
+        if let Some(e) = ways.iter().find(|e| e.0 == key) {
+            return (e.1, e.2);
+        }
+        let (rs, rp) = surface_reflectance_of(n_w, d, n_sub, theta, lambda_nm);
+        ways.rotate_right(1);
+        ways[0] = (key, rs, rp);
+        (rs, rp)
+    })
 }
 
 /// [`surface_reflectance`] in the scalar given (no constant shortcut).
@@ -1019,6 +1059,43 @@ mod tests {
             .check_geometry(&g(10.0, 10.0, 0.0, 300.0))
             .unwrap_err();
         assert!(e.to_string().contains("wavelength_nm"), "{e}");
+    }
+
+    #[test]
+    fn surface_film_memo_returns_the_computed_pairs_bit_for_bit() {
+        // More distinct pairs than the memo holds (evictions), each asked twice.
+        let keys: Vec<(f64, f64, f64, f64, f64)> = (0..6000)
+            .map(|k| {
+                let x = k as f64;
+                (
+                    1.3 + 1e-4 * x,
+                    50.0 + x,
+                    1.415,
+                    1e-3 * (x % 1500.0),
+                    400.0 + x % 400.0,
+                )
+            })
+            .collect();
+        for _ in 0..2 {
+            for &(nw, d, ns, th, wl) in &keys {
+                let m = film_memo(nw, d, ns, th, wl);
+                let direct = surface_reflectance_of(nw, d, ns, th, wl);
+                assert_eq!(
+                    (m.0.to_bits(), m.1.to_bits()),
+                    (direct.0.to_bits(), direct.1.to_bits())
+                );
+            }
+        }
+        // The public entry point (memo for a film) agrees with a dual pass's values.
+        let (rs, rp) = surface_reflectance(1.5, 403.0, 1.415, 0.6, 550.0);
+        let d = surface_reflectance(
+            crate::scalar::Dual::var(1.5),
+            crate::scalar::Dual::cst(403.0),
+            crate::scalar::Dual::cst(1.415),
+            crate::scalar::Dual::cst(0.6),
+            550.0,
+        );
+        assert!((d.0.re - rs).abs() < 1e-15 && (d.1.re - rp).abs() < 1e-15);
     }
 
     #[test]
