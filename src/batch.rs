@@ -62,15 +62,19 @@ pub fn observations_for(
     ds.to_observations(&names)
 }
 
-/// Whether `path` is one dataset (a data file, or a folder holding `data.csv`).
+/// Whether `path` is one dataset (a data file, or a folder holding `data.csv` or
+/// `data.parquet`).
 pub fn is_dataset(path: &Path) -> bool {
     if path.is_file() {
         return true;
     }
-    path.join("data.csv").is_file()
+    crate::data::FORMATS
+        .iter()
+        .any(|f| path.join(f.file_name()).is_file())
 }
 
-/// The datasets in `dir`: sub-folders holding `data.csv` and `*.csv` files, sorted by name.
+/// The datasets in `dir`: sub-folders holding `data.csv` (or `data.parquet`) and `*.csv`
+/// (`*.parquet`) files, sorted by name.
 ///
 /// # Errors
 /// An unreadable folder, or one with no dataset.
@@ -86,8 +90,8 @@ pub fn discover(dir: &Path) -> Result<Vec<PathBuf>, BatchError> {
         if name.starts_with('.') {
             continue;
         }
-        let folder = p.is_dir() && p.join("data.csv").is_file();
-        let csv = p.is_file() && name.to_ascii_lowercase().ends_with(".csv");
+        let folder = p.is_dir() && is_dataset(&p);
+        let csv = p.is_file() && crate::data::format_of_path(&p).is_some();
         if folder || csv {
             out.push(p);
         }

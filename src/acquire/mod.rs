@@ -134,6 +134,7 @@ pub mod device;
 pub mod emulator;
 pub mod frame;
 pub mod lctf;
+pub mod live;
 pub mod marlin;
 pub mod plan;
 pub mod rng;
@@ -148,6 +149,7 @@ pub use device::{
     Axis, AxisSet, Camera, DeviceError, Goniometer, ManualStage, ManualStep, Polarizer, Target,
 };
 pub use frame::{Frame, FrameError};
+pub use live::{geometry_boundaries, LiveEstimate, LiveFit, FIT_LIVE_JSON};
 pub use plan::{load_plan, parse_plan, plan_estimate, PlanError, PlanEstimate, ScanMode, ScanPlan};
 pub use run::{
     run_acquisition, verify_run, AcquireObserver, AcquireSummary, AcquisitionError, AutoObserver,

@@ -898,3 +898,270 @@ mod serial {
         assert!(e.to_string().contains("`start`"), "{e}");
     }
 }
+
+// ------------------------------------------------------------------ live reduction and fit
+
+/// The plan's simulator truth as a fit spec: σs free, k_l per band, every other scalar
+/// parameter fixed at the simulated value.
+fn truth_spec(plan: &ScanPlan) -> crate::fit::FitSpec {
+    use super::sim::SimParam;
+    let fixed = plan
+        .simulator
+        .params
+        .iter()
+        .filter(|(n, _)| n.as_str() != "sigma_nm" && n.as_str() != "k_l")
+        .map(|(n, v)| match v {
+            SimParam::Value(x) => (n.clone(), *x),
+            SimParam::Spectrum(_) => panic!("{n}: spectral truth"),
+        })
+        .collect();
+    crate::fit::FitSpec {
+        free: vec!["sigma_nm".into()],
+        per_band: vec!["k_l".into()],
+        fixed,
+        ..Default::default()
+    }
+}
+
+fn row_key(d: &crate::data::Dataset, i: usize) -> String {
+    let r = d.row(i);
+    format!(
+        "{} {:?} {:?} {:?} {:?} {} {:?} {:?} {:?}",
+        r.leaf_id,
+        r.theta_i_deg.to_bits(),
+        r.theta_r_deg.to_bits(),
+        r.phi_deg.to_bits(),
+        r.wavelength_nm.to_bits(),
+        r.channel,
+        r.value.to_bits(),
+        r.sigma.to_bits(),
+        r.mode
+    )
+}
+
+#[test]
+fn live_reduction_prefixes_are_the_finished_runs_rows() {
+    use super::live::geometry_boundaries;
+    use crate::reduce::{reduce_to_dataset, LiveReducer, ReduceOptions};
+    for plan in [mini_mirror(), mini_brf()] {
+        let out = tmp(&format!("live-red-{}", plan.mode.name()));
+        full_run(&plan, &out);
+        let (want, _) = reduce_to_dataset(&out, &ReduceOptions::default()).unwrap();
+        let all: std::collections::HashSet<String> =
+            (0..want.len()).map(|i| row_key(&want, i)).collect();
+        let bounds = geometry_boundaries(&plan);
+        let geoms = match plan.mode {
+            ScanMode::Mirror => 5,
+            ScanMode::Brf => 2 * 2 * 2,
+        };
+        assert_eq!(bounds.len(), geoms);
+        let mut live = LiveReducer::new(&out, ReduceOptions::default());
+        let mut last = 0;
+        for &b in &bounds {
+            let (part, _) = live.partial(b as usize).unwrap();
+            assert!(part.len() > last, "a completed geometry adds rows");
+            last = part.len();
+            // Every row of a prefix is a row of the finished run, bit for bit.
+            for i in 0..part.len() {
+                assert!(all.contains(&row_key(&part, i)), "{:?}", part.row(i));
+            }
+            assert!(part
+                .mode()
+                .iter()
+                .all(|m| *m != Some(crate::data::Mode::Dhrf)));
+        }
+        // Every frame file was read once and reused; the finish is the `reduce` dataset.
+        let cached = live.cached_frames();
+        let (got, _) = live.finish().unwrap();
+        assert_eq!(got, want);
+        assert_eq!(got.to_csv_string(), want.to_csv_string());
+        assert!(cached > 0 && live.cached_frames() >= cached);
+        // The non-DHRF rows of the last prefix are all rows but the DHRF ones.
+        let non_dhrf = want
+            .mode()
+            .iter()
+            .filter(|m| **m != Some(crate::data::Mode::Dhrf))
+            .count();
+        assert_eq!(last, non_dhrf);
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
+
+#[test]
+fn acquire_with_live_fit_recovers_the_simulated_leaf() {
+    use super::live::{LiveFit, FIT_LIVE_JSON};
+    use crate::reduce::{reduce_to_dataset, ReduceOptions};
+    let plan = mini_mirror();
+    let out = tmp("live-fit");
+    let reg = Registry::builtin().unwrap();
+    let model = reg.get(plan.simulator.model_id(plan.mode)).unwrap();
+    assert_eq!(model.id(), "leaf_mirror");
+    let mut live = LiveFit::new(
+        AutoObserver::default(),
+        &plan,
+        &out,
+        model,
+        truth_spec(&plan),
+        vec![],
+    );
+    live.every_geometry = true;
+    let mut dev = Devices::simulated(&plan).unwrap();
+    let s = run_acquisition(&plan, &mut dev, &out, &mut live).unwrap();
+    assert!(s.complete);
+    let f = live.finish(s.total_frames).unwrap().cloned().unwrap();
+    // One estimate per completed geometry before the last, then the complete run.
+    assert_eq!(live.estimates.len(), 5);
+    assert_eq!(
+        live.estimates
+            .iter()
+            .map(|e| e.frames_done)
+            .collect::<Vec<_>>(),
+        [7 + 6, 7 + 12, 7 + 18, 7 + 24, 37]
+    );
+    assert!(live.estimates.iter().all(|e| e.error.is_none()));
+    assert!(live.estimates.windows(2).all(|w| w[0].n_obs < w[1].n_obs));
+    // Progress lines went to the observer, one per estimate, with value ± stderr.
+    let lines: Vec<&String> = live
+        .inner
+        .notices
+        .iter()
+        .filter(|n| n.starts_with("fit leaf_mirror after"))
+        .collect();
+    assert_eq!(lines.len(), 5);
+    assert!(lines[4].contains("(complete run)") && lines[4].contains("sigma_nm = "));
+    assert!(lines[4].contains(" ± "), "{}", lines[4]);
+    // The final fit is near the truth, σs = 71.67 nm.
+    let sig = f.params.iter().find(|p| p.name == "sigma_nm").unwrap();
+    let se = sig.stderr.unwrap();
+    assert!(f.success, "{}", f.brief());
+    assert!(
+        (sig.value - 71.67).abs() < 4.0 * se && (sig.value - 71.67).abs() < 5.0,
+        "{}",
+        f.brief()
+    );
+    let chi = f.reduced_chi2.unwrap();
+    assert!(chi > 0.2 && chi < 3.0, "chi2/dof = {chi}");
+    // The live dataset is the `cuticle reduce` dataset.
+    let (want, _) = reduce_to_dataset(&out, &ReduceOptions::default()).unwrap();
+    assert_eq!(live.final_dataset.as_ref().unwrap(), &want);
+    // fit_live.json: every estimate and the final fit.
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join(FIT_LIVE_JSON)).unwrap()).unwrap();
+    assert_eq!(j["model"], "leaf_mirror");
+    assert_eq!(j["estimates"].as_array().unwrap().len(), 5);
+    assert_eq!(j["final"]["params"][0]["name"], "sigma_nm");
+    assert_eq!(j["final"]["params"][0]["value"].as_f64(), Some(sig.value));
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+fn live_child_run(out: &Path) {
+    use super::live::LiveFit;
+    let plan = mini_mirror();
+    let reg = Registry::builtin().unwrap();
+    let model = reg.get("leaf_mirror").unwrap();
+    let mut live = LiveFit::new(
+        AutoObserver::default(),
+        &plan,
+        out,
+        model,
+        truth_spec(&plan),
+        vec![],
+    );
+    live.every_geometry = true;
+    let mut dev = Devices::simulated(&plan).unwrap();
+    let s = run_acquisition(&plan, &mut dev, out, &mut live).unwrap();
+    live.finish(s.total_frames).unwrap();
+}
+
+#[test]
+#[ignore = "child process of acquire_live_fit_survives_sigkill_and_resume"]
+fn live_fit_child_entry() {
+    let out = std::env::var("CUTICLE_ACQ_CHILD_OUT").expect("set by the parent test");
+    live_child_run(Path::new(&out));
+}
+
+#[cfg(unix)]
+#[test]
+fn acquire_live_fit_survives_sigkill_and_resume() {
+    use super::live::{LiveFit, FIT_LIVE_JSON};
+    use crate::reduce::{reduce_to_dataset, ReduceOptions};
+    let plan = mini_mirror();
+    let a = tmp("live-kill-a");
+    let b = tmp("live-kill-b");
+    full_run(&plan, &a);
+    // Kill a child (acquiring with --fit) mid-geometry, after its first live fit.
+    let exe = std::env::current_exe().unwrap();
+    let mut child = std::process::Command::new(&exe)
+        .args([
+            "acquire::tests::live_fit_child_entry",
+            "--exact",
+            "--ignored",
+            "--test-threads=1",
+            "--quiet",
+        ])
+        .env("CUTICLE_ACQ_CHILD_OUT", &b)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    loop {
+        let n = std::fs::read_to_string(b.join("frames.csv"))
+            .map(|t| t.matches('\n').count() as u64)
+            .unwrap_or(0);
+        if n > 16 || child.try_wait().unwrap().is_some() {
+            break;
+        }
+        assert!(t0.elapsed().as_secs() < 120, "child stuck");
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    child.kill().ok();
+    let _ = child.wait();
+    // Resume a stopped run too: stop 3 frames into the next call, then finish.
+    let reg = Registry::builtin().unwrap();
+    let model = reg.get("leaf_mirror").unwrap();
+    let stopper = AutoObserver {
+        stop_after: Some(3),
+        ..Default::default()
+    };
+    let mut live = LiveFit::new(stopper, &plan, &b, model.clone(), truth_spec(&plan), vec![]);
+    live.every_geometry = true;
+    let mut dev = Devices::simulated(&plan).unwrap();
+    let s = run_acquisition(&plan, &mut dev, &b, &mut live).unwrap();
+    assert!(
+        !s.complete && s.resumed_from.is_some(),
+        "the kill landed after the end: {s:?}"
+    );
+    {
+        live.write_json().unwrap();
+        let mut live = LiveFit::new(
+            AutoObserver::default(),
+            &plan,
+            &b,
+            model,
+            truth_spec(&plan),
+            vec![],
+        );
+        live.every_geometry = true;
+        let mut dev = Devices::simulated(&plan).unwrap();
+        let s = run_acquisition(&plan, &mut dev, &b, &mut live).unwrap();
+        assert!(s.complete && s.resumed_from.is_some());
+        // Estimates of the resumed call cover the frames written before it.
+        assert!(live.estimates.iter().all(|e| e.error.is_none()));
+        let f = live.finish(s.total_frames).unwrap().cloned().unwrap();
+        let sig = f.params.iter().find(|p| p.name == "sigma_nm").unwrap();
+        assert!((sig.value - 71.67).abs() < 5.0, "{}", f.brief());
+        // Same data as the uninterrupted run, so the same final dataset and fit.
+        let (want, _) = reduce_to_dataset(&a, &ReduceOptions::default()).unwrap();
+        let got = live.final_dataset.clone().unwrap();
+        assert_eq!(got.to_csv_string(), want.to_csv_string());
+    }
+    // The RUN folder is the uninterrupted one plus the live-fit record.
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(b.join(FIT_LIVE_JSON)).unwrap()).unwrap();
+    assert!(j["final"]["params"].is_array());
+    std::fs::remove_file(b.join(FIT_LIVE_JSON)).unwrap();
+    assert_same_run(&a, &b);
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}

@@ -69,15 +69,32 @@ enum Cmd {
         /// Only print the plan estimate.
         #[arg(long)]
         dry_run: bool,
+        /// Reduce as frames arrive and refit this model (bounded LM, default free set) after
+        /// each completed geometry; estimates to stderr and RUN/fit_live.json.
+        #[arg(long, value_name = "MODEL")]
+        fit: Option<String>,
+        /// With --fit: hold a parameter at a value, NAME=VALUE (repeatable).
+        #[arg(long = "fix", value_name = "NAME=VALUE", requires = "fit")]
+        fix: Vec<String>,
+        /// With --fit: vary these parameters (comma separated).
+        #[arg(long, value_delimiter = ',', requires = "fit")]
+        free: Vec<String>,
+        /// With --fit: vary these parameters per band (comma separated).
+        #[arg(long = "per-band", value_delimiter = ',', requires = "fit")]
+        per_band: Vec<String>,
     },
     /// Reduce a RUN folder (frames + calibration) to a dataset: radiance (T26), ROI means with
     /// σ, Stokes (T8–T9), BRF against the white reference (T5, T10), DHRF (T6).
     Reduce {
         /// RUN folder written by `cuticle acquire` (or the instrument software).
         raw: PathBuf,
-        /// Output dataset folder (data.csv + manifest.toml).
+        /// Output dataset folder (data file + manifest.toml), or one file without manifest
+        /// when it ends in .csv or .parquet.
         #[arg(long)]
         out: PathBuf,
+        /// Data file format of an output folder: csv (data.csv) or parquet (data.parquet).
+        #[arg(long, value_enum, default_value = "csv")]
+        format: DataFormat,
         /// Do not compute DHRF rows.
         #[arg(long)]
         no_dhrf: bool,
@@ -429,6 +446,12 @@ enum ReportFormat {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum DataFormat {
+    Csv,
+    Parquet,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum TableFormat {
     Text,
     Csv,
@@ -580,6 +603,10 @@ fn run(cli: Cli) -> Result<()> {
             out,
             bands,
             dry_run,
+            fit,
+            fix,
+            free,
+            per_band,
         } => {
             let mut p = cuticle::acquire::load_plan(&plan)?;
             if let Some(b) = bands {
@@ -606,7 +633,33 @@ fn run(cli: Cli) -> Result<()> {
             })?;
             let mut devices = cuticle::acquire::Devices::from_spec(&p, &device)?;
             let mut obs = cuticle::acquire::ConsoleObserver::new(!device.starts_with("sim"));
-            let s = cuticle::acquire::run_acquisition(&p, &mut devices, &out, &mut obs)?;
+            let s = match fit.as_deref() {
+                None => cuticle::acquire::run_acquisition(&p, &mut devices, &out, &mut obs)?,
+                Some(id) => {
+                    let m = reg.get(id)?;
+                    let spec = cuticle::fit::FitSpec {
+                        free,
+                        per_band,
+                        fixed: fix
+                            .iter()
+                            .map(|s| parse_assignment(s))
+                            .collect::<Result<_, _>>()?,
+                        ..Default::default()
+                    };
+                    let mut l = cuticle::acquire::LiveFit::new(obs, &p, &out, m, spec, vec![]);
+                    let s = cuticle::acquire::run_acquisition(&p, &mut devices, &out, &mut l)?;
+                    if s.complete {
+                        l.finish(s.total_frames)?;
+                    } else {
+                        l.write_json()?;
+                    }
+                    eprintln!(
+                        "wrote {}",
+                        out.join(cuticle::acquire::FIT_LIVE_JSON).display()
+                    );
+                    s
+                }
+            };
             println!(
                 "{}: {} of {} frames ({} written now{}), {:.1} frames/s{}",
                 s.out.display(),
@@ -629,6 +682,7 @@ fn run(cli: Cli) -> Result<()> {
             out,
             no_dhrf,
             skip_saturated,
+            format,
         } => {
             let opts = cuticle::reduce::ReduceOptions {
                 dhrf: !no_dhrf,
@@ -639,7 +693,11 @@ fn run(cli: Cli) -> Result<()> {
                 },
                 ..Default::default()
             };
-            let s = cuticle::reduce::reduce_run(&raw, &out, &opts)?;
+            let fmt: &dyn cuticle::data::TableFormat = match format {
+                DataFormat::Csv => &cuticle::data::Csv,
+                DataFormat::Parquet => &cuticle::data::Parquet,
+            };
+            let s = cuticle::reduce::reduce_run_to(&raw, &out, &opts, fmt)?;
             println!("{s}");
         }
         Cmd::Stats {

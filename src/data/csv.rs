@@ -6,10 +6,10 @@ use std::io::Write as _;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-/// An on-disk table format for [`Dataset`]s. CSV ([`Csv`]) is the one implemented; a Parquet
-/// implementation adds a type here and an entry in [`FORMATS`]: `read` must report positions as
-/// `file:row:column` (1-based data row, 1-based column) through the same validations, which it
-/// gets by pushing rows with [`Dataset`]'s located push and calling [`Dataset::validate`].
+/// An on-disk table format for [`Dataset`]s: [`Csv`] and [`Parquet`](super::Parquet). `read`
+/// reports positions as `file:line:column` (CSV) or `file:row R:column C` (Parquet: 1-based
+/// data row and column) through the same validations, which it gets by pushing records with
+/// [`push_record`] and calling [`Dataset::validate`].
 pub trait TableFormat: Sync {
     /// Short name (`csv`).
     fn name(&self) -> &'static str;
@@ -34,7 +34,7 @@ pub trait TableFormat: Sync {
 pub struct Csv;
 
 /// The formats a dataset folder may hold, in the order [`Dataset::load`] looks for them.
-pub const FORMATS: &[&dyn TableFormat] = &[&Csv];
+pub const FORMATS: &[&dyn TableFormat] = &[&Csv, &super::Parquet];
 
 /// One non-blank, non-comment CSV line split into trimmed fields.
 pub(crate) struct Record<'a> {
@@ -133,6 +133,16 @@ pub(crate) fn parse_num(
             format!("column `{name}`: `{s}` is not a number"),
         )
     })?;
+    check_finite(v, s, loc, name)
+}
+
+/// `v` (written `s`) if finite, else [`ErrorKind::NotFinite`].
+pub(crate) fn check_finite(
+    v: f64,
+    s: &str,
+    loc: impl Fn() -> Location,
+    name: &str,
+) -> Result<f64, DatasetError> {
     if !v.is_finite() {
         return Err(DatasetError::invalid(
             ErrorKind::NotFinite,
@@ -212,78 +222,16 @@ impl TableFormat for Csv {
         for rec in &recs[1..] {
             check_count(rec, ncol, source)?;
             let get = |f: Field| cols[f as usize].map(|c| rec.fields[c]);
-            let at = |f: Field| {
-                let c = file_cols[f as usize];
-                move || Location::at(source, rec.line, c)
+            let at = |f: Field| Location::at(source, rec.line, file_cols[f as usize]);
+            let num = |f: Field| parse_num(get(f).unwrap_or(""), || at(f), f.name());
+            let cells = Cells {
+                text: &get,
+                num: &num,
+                at: &at,
             };
-            let text_of = |f: Field| get(f).unwrap_or("");
-            let q_s = text_of(Field::Quantity);
-            let Some(q) = Quantity::parse(q_s) else {
-                return Err(DatasetError::invalid(
-                    ErrorKind::UnknownQuantity,
-                    at(Field::Quantity)(),
-                    format!(
-                        "quantity `{q_s}` must be `brf` or `brdf` (BRF = π·BRDF; never implicit)"
-                    ),
-                ));
-            };
-            let d = ds.get_or_insert_with(|| Dataset::with_origin(q, source, file_cols));
-            if q != d.quantity() {
-                return Err(DatasetError::invalid(
-                    ErrorKind::MixedQuantity,
-                    at(Field::Quantity)(),
-                    format!(
-                        "quantity `{q}` here, but earlier rows are `{}`; one file holds one quantity \
-                         (convert with BRF = π·BRDF, or split the file)",
-                        d.quantity()
-                    ),
-                ));
-            }
-            let c_s = text_of(Field::Channel);
-            let Some(channel) = Channel::parse(c_s) else {
-                return Err(DatasetError::invalid(
-                    ErrorKind::UnknownChannel,
-                    at(Field::Channel)(),
-                    format!(
-                        "channel `{c_s}` is not one of: {}",
-                        Channel::ALL
-                            .iter()
-                            .map(|c| c.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    ),
-                ));
-            };
-            let mode = match get(Field::Mode) {
-                None | Some("") => None,
-                Some(m) => Some(Mode::parse(m).ok_or_else(|| {
-                    DatasetError::invalid(
-                        ErrorKind::UnknownMode,
-                        at(Field::Mode)(),
-                        format!(
-                            "mode `{m}` is not one of: {} (or leave the cell empty)",
-                            Mode::ALL
-                                .iter()
-                                .map(|m| m.as_str())
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        ),
-                    )
-                })?),
-            };
-            let num = |f: Field| parse_num(text_of(f), at(f), f.name());
-            let row = Row {
-                leaf_id: text_of(Field::LeafId),
-                theta_i_deg: num(Field::ThetaI)?,
-                theta_r_deg: num(Field::ThetaR)?,
-                phi_deg: num(Field::Phi)?,
-                wavelength_nm: num(Field::Wavelength)?,
-                channel,
-                value: num(Field::Value)?,
-                sigma: num(Field::Sigma)?,
-                mode,
-            };
-            d.push_at(row, Some(rec.line))?;
+            push_record(&mut ds, &cells, rec.line, &|q| {
+                Dataset::with_origin(q, source, file_cols)
+            })?;
         }
         let Some(ds) = ds else {
             return Err(DatasetError::invalid(
@@ -299,6 +247,95 @@ impl TableFormat for Csv {
     fn write(&self, ds: &Dataset) -> Result<Vec<u8>, DatasetError> {
         Ok(to_csv_string(ds).into_bytes())
     }
+}
+
+/// One data record of any format: its text cells (`None` = absent column or null), its
+/// numbers (already checked finite, located), and where each field is.
+pub(crate) struct Cells<'a, 'b> {
+    /// Text of a text column.
+    pub text: &'b dyn Fn(Field) -> Option<&'a str>,
+    /// Value of a number column.
+    pub num: &'b dyn Fn(Field) -> Result<f64, DatasetError>,
+    /// Location of a field.
+    pub at: &'b dyn Fn(Field) -> Location,
+}
+
+/// Interpret one record and push it: quantity (one per file), channel, mode, numbers, then
+/// [`Dataset`]'s located checks. Every format goes through here, so CSV and Parquet give the
+/// same errors. `new` makes the dataset at the first record.
+pub(crate) fn push_record(
+    ds: &mut Option<Dataset>,
+    cells: &Cells<'_, '_>,
+    line: usize,
+    new: &dyn Fn(Quantity) -> Dataset,
+) -> Result<(), DatasetError> {
+    let text_of = |f: Field| (cells.text)(f).unwrap_or("");
+    let at = cells.at;
+    let q_s = text_of(Field::Quantity);
+    let Some(q) = Quantity::parse(q_s) else {
+        return Err(DatasetError::invalid(
+            ErrorKind::UnknownQuantity,
+            at(Field::Quantity),
+            format!("quantity `{q_s}` must be `brf` or `brdf` (BRF = π·BRDF; never implicit)"),
+        ));
+    };
+    let d = ds.get_or_insert_with(|| new(q));
+    if q != d.quantity() {
+        return Err(DatasetError::invalid(
+            ErrorKind::MixedQuantity,
+            at(Field::Quantity),
+            format!(
+                "quantity `{q}` here, but earlier rows are `{}`; one file holds one quantity \
+                 (convert with BRF = π·BRDF, or split the file)",
+                d.quantity()
+            ),
+        ));
+    }
+    let c_s = text_of(Field::Channel);
+    let Some(channel) = Channel::parse(c_s) else {
+        return Err(DatasetError::invalid(
+            ErrorKind::UnknownChannel,
+            at(Field::Channel),
+            format!(
+                "channel `{c_s}` is not one of: {}",
+                Channel::ALL
+                    .iter()
+                    .map(|c| c.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        ));
+    };
+    let mode = match (cells.text)(Field::Mode) {
+        None | Some("") => None,
+        Some(m) => Some(Mode::parse(m).ok_or_else(|| {
+            DatasetError::invalid(
+                ErrorKind::UnknownMode,
+                at(Field::Mode),
+                format!(
+                    "mode `{m}` is not one of: {} (or leave the cell empty)",
+                    Mode::ALL
+                        .iter()
+                        .map(|m| m.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            )
+        })?),
+    };
+    let num = cells.num;
+    let row = Row {
+        leaf_id: text_of(Field::LeafId),
+        theta_i_deg: num(Field::ThetaI)?,
+        theta_r_deg: num(Field::ThetaR)?,
+        phi_deg: num(Field::Phi)?,
+        wavelength_nm: num(Field::Wavelength)?,
+        channel,
+        value: num(Field::Value)?,
+        sigma: num(Field::Sigma)?,
+        mode,
+    };
+    d.push_at(row, Some(line))
 }
 
 /// Shortest round-trip text of a finite f64 (`{:?}`: `0.1`, `1e-7`, `180.0`).

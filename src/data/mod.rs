@@ -29,7 +29,10 @@
 //! names (any order), then one row per line; blank lines and lines starting with `#` are skipped;
 //! quoted fields are not supported. Numbers are written in shortest round-trip form, so a
 //! write → read cycle is exact. Files are written atomically (temporary file, fsync, rename).
-//! The on-disk format sits behind [`TableFormat`], so Parquet can be added beside [`Csv`].
+//! The on-disk format sits behind [`TableFormat`]: [`Csv`] and [`Parquet`] (cargo feature
+//! `parquet`, polars; a folder then holds `data.parquet` instead of `data.csv`, a plain file
+//! ends in `.parquet`). The format follows the extension everywhere a dataset is read or
+//! written; without the feature a Parquet path is an [`ErrorKind::FormatNotBuilt`] error.
 //!
 //! # Validation (on load; every message starts with `file:line:column`)
 //!
@@ -52,11 +55,13 @@
 
 pub(crate) mod csv;
 pub(crate) mod manifest;
+pub(crate) mod parquet;
 
 pub use csv::{write_atomic, Csv, TableFormat, FORMATS};
 pub use manifest::{
     AngleUnit, AzimuthConvention, Instrument, Manifest, Provenance, Units, WavelengthUnit,
 };
+pub use parquet::{Parquet, DATA_PARQUET, PARQUET_BUILT};
 
 use crate::problem::Observation;
 use cuticle_models::model::Geometry;
@@ -319,6 +324,8 @@ pub enum Pos {
     LineCol(usize, usize),
     /// 0-based byte offset (binary files).
     Byte(usize),
+    /// 1-based data row and column of a table without lines (Parquet).
+    RowCol(usize, usize),
     /// The whole source.
     Whole,
 }
@@ -336,6 +343,13 @@ impl Location {
         Location {
             source: source.to_string(),
             pos: Pos::Byte(offset),
+        }
+    }
+    /// `source:row R:column C` (1-based data row and column; Parquet).
+    pub fn row_col(source: &str, row: usize, column: usize) -> Self {
+        Location {
+            source: source.to_string(),
+            pos: Pos::RowCol(row, column),
         }
     }
     /// The whole source.
@@ -364,7 +378,7 @@ impl Location {
     /// 1-based column, if a line position.
     pub fn column(&self) -> Option<usize> {
         match self.pos {
-            Pos::LineCol(_, c) => Some(c),
+            Pos::LineCol(_, c) | Pos::RowCol(_, c) => Some(c),
             _ => None,
         }
     }
@@ -375,6 +389,7 @@ impl fmt::Display for Location {
         match self.pos {
             Pos::LineCol(l, c) => write!(f, "{}:{l}:{c}", self.source),
             Pos::Byte(b) => write!(f, "{}:byte {b}", self.source),
+            Pos::RowCol(r, c) => write!(f, "{}:row {r}:column {c}", self.source),
             Pos::Whole => write!(f, "{}", self.source),
         }
     }
@@ -434,6 +449,10 @@ pub enum ErrorKind {
     NotFittable,
     /// A file name whose format is unknown.
     UnknownFormat,
+    /// A Parquet column of the wrong type (e.g. integers where text is required).
+    ColumnType,
+    /// A format this build does not include (Parquet without the `parquet` feature).
+    FormatNotBuilt,
 }
 
 /// Errors reading, writing or converting a dataset.
@@ -520,8 +539,10 @@ struct Origin {
     source: String,
     /// 1-based file column of each [`Field`]; 0 = absent.
     columns: [usize; 10],
-    /// 1-based line of each row.
+    /// 1-based line of each row (data row for a table without lines).
     lines: Vec<usize>,
+    /// Positions are data rows (Parquet), not text lines.
+    rows: bool,
 }
 
 /// Measurements as struct-of-arrays (one `Vec` per column), one [`Quantity`] for all rows.
@@ -607,7 +628,17 @@ impl Dataset {
             source: source.to_string(),
             columns,
             lines: Vec::new(),
+            rows: false,
         });
+        d
+    }
+
+    #[cfg_attr(not(feature = "parquet"), allow(dead_code))]
+    pub(crate) fn with_row_origin(quantity: Quantity, source: &str, columns: [usize; 10]) -> Self {
+        let mut d = Dataset::with_origin(quantity, source, columns);
+        if let Some(o) = d.origin.as_mut() {
+            o.rows = true;
+        }
         d
     }
 
@@ -726,6 +757,9 @@ impl Dataset {
 
     fn loc_at(&self, line: Option<usize>, i: usize, f: Field) -> Location {
         match (&self.origin, line) {
+            (Some(o), Some(l)) if o.rows => {
+                Location::row_col(&o.source, l, o.columns[f.index()].max(1))
+            }
             (Some(o), Some(l)) => Location::at(&o.source, l, o.columns[f.index()].max(1)),
             _ => Location::at("<memory>", i + 1, f.index() + 1),
         }
@@ -905,6 +939,7 @@ impl Dataset {
             source: o.source.clone(),
             columns: o.columns,
             lines: Vec::new(),
+            rows: o.rows,
         });
         for i in 0..self.len() {
             let r = self.row(i);
@@ -1081,25 +1116,9 @@ impl Dataset {
             ds.manifest = Some(manifest);
             Ok(ds)
         } else {
-            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
-            let fmt = FORMATS
-                .iter()
-                .copied()
-                .find(|f| name.ends_with(&format!(".{}", f.extension())));
-            match fmt {
+            match format_of_path(path) {
                 Some(f) => read_with(f, path),
-                None => Err(DatasetError::invalid(
-                    ErrorKind::UnknownFormat,
-                    Location::whole(&path.display().to_string()),
-                    format!(
-                        "unknown data file type; give a dataset folder or a file ending in {}",
-                        FORMATS
-                            .iter()
-                            .map(|f| format!(".{}", f.extension()))
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    ),
-                )),
+                None => Err(unknown_format(path)),
             }
         }
     }
@@ -1110,15 +1129,61 @@ impl Dataset {
     /// # Errors
     /// A duplicate row ([`Dataset::validate`]); I/O errors.
     pub fn save(&self, dir: &Path) -> Result<(), DatasetError> {
+        self.save_as(dir, &Csv)
+    }
+
+    /// [`Dataset::save`] with the data file in format `fmt` (`data.csv` or `data.parquet`).
+    /// A data file of another format already in `dir` is removed afterwards, so the folder
+    /// stays loadable (one data file).
+    ///
+    /// # Errors
+    /// A duplicate row; a format not in this build; I/O errors.
+    pub fn save_as(&self, dir: &Path, fmt: &dyn TableFormat) -> Result<(), DatasetError> {
         self.validate()?;
+        let bytes = fmt.write(self)?;
         std::fs::create_dir_all(dir).map_err(|e| DatasetError::io(dir, e))?;
-        let bytes = Csv.write(self)?;
-        let p = dir.join(Csv.file_name());
+        let p = dir.join(fmt.file_name());
         write_atomic(&p, &bytes).map_err(|e| DatasetError::io(&p, e))?;
         let m = self.manifest.clone().unwrap_or_else(Manifest::minimal);
         let p = dir.join(MANIFEST);
         write_atomic(&p, m.to_toml().as_bytes()).map_err(|e| DatasetError::io(&p, e))?;
+        for other in FORMATS.iter().filter(|f| f.name() != fmt.name()) {
+            let q = dir.join(other.file_name());
+            if q.is_file() {
+                std::fs::remove_file(&q).map_err(|e| DatasetError::io(&q, e))?;
+            }
+        }
         Ok(())
+    }
+
+    /// Write to `path`: one file when its extension names a format (`.csv`, `.parquet`; no
+    /// manifest), otherwise a dataset folder with the data file in `folder_format`
+    /// ([`Dataset::save_as`]).
+    ///
+    /// # Errors
+    /// As [`Dataset::write_file`] or [`Dataset::save_as`].
+    pub fn write_to(
+        &self,
+        path: &Path,
+        folder_format: &dyn TableFormat,
+    ) -> Result<(), DatasetError> {
+        if format_of_path(path).is_some() && !path.is_dir() {
+            self.write_file(path)
+        } else {
+            self.save_as(path, folder_format)
+        }
+    }
+
+    /// Write the rows as one file (no manifest), atomically, in the format its extension
+    /// names (`.csv` or `.parquet`).
+    ///
+    /// # Errors
+    /// An unknown extension; a format not in this build; a duplicate row; I/O errors.
+    pub fn write_file(&self, path: &Path) -> Result<(), DatasetError> {
+        let fmt = format_of_path(path).ok_or_else(|| unknown_format(path))?;
+        self.validate()?;
+        let bytes = fmt.write(self)?;
+        write_atomic(path, &bytes).map_err(|e| DatasetError::io(path, e))
     }
 
     /// Write the rows as one CSV file (atomically; no manifest).
@@ -1130,6 +1195,38 @@ impl Dataset {
         let bytes = Csv.write(self)?;
         write_atomic(path, &bytes).map_err(|e| DatasetError::io(path, e))
     }
+}
+
+/// The table format a file name's extension names (`.csv`, `.parquet`; case-insensitive).
+pub fn format_of_path(path: &Path) -> Option<&'static dyn TableFormat> {
+    let name = path
+        .file_name()
+        .and_then(|n| n.to_str())?
+        .to_ascii_lowercase();
+    FORMATS
+        .iter()
+        .copied()
+        .find(|f| name.ends_with(&format!(".{}", f.extension())))
+}
+
+/// The table format called `name` (`csv`, `parquet`).
+pub fn format_named(name: &str) -> Option<&'static dyn TableFormat> {
+    FORMATS.iter().copied().find(|f| f.name() == name)
+}
+
+fn unknown_format(path: &Path) -> DatasetError {
+    DatasetError::invalid(
+        ErrorKind::UnknownFormat,
+        Location::whole(&path.display().to_string()),
+        format!(
+            "unknown data file type; give a dataset folder or a file ending in {}",
+            FORMATS
+                .iter()
+                .map(|f| format!(".{}", f.extension()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    )
 }
 
 fn read_with(fmt: &dyn TableFormat, path: &Path) -> Result<Dataset, DatasetError> {

@@ -101,12 +101,14 @@
 
 mod dhrf;
 mod frame;
+pub mod live;
 mod radiometry;
 pub(crate) mod run;
 mod stats;
 
 pub use dhrf::{dhrf, DhrfOptions, DhrfResult, DhrfValue};
 pub use frame::{roi_stats, Dark, Frame, RoiStats};
+pub use live::LiveReducer;
 pub use radiometry::{polarized_parts, stokes, Meas};
 pub use run::{
     Calibration, CameraInfo, FrameIndex, FrameKind, FrameRecord, GainCoefficients,
@@ -321,9 +323,24 @@ pub fn reduce_run(
     out_dir: &Path,
     opts: &ReduceOptions,
 ) -> Result<ReduceSummary, ReduceError> {
+    reduce_run_to(raw_dir, out_dir, opts, &crate::data::Csv)
+}
+
+/// [`reduce_run`] writing to `out` by [`Dataset::write_to`]: a plain `.csv`/`.parquet` file
+/// (no manifest) when the extension says so, else a dataset folder whose data file is in
+/// `folder_format` (`data.csv` or `data.parquet`).
+///
+/// # Errors
+/// As [`reduce_run`]; a format not in this build.
+pub fn reduce_run_to(
+    raw_dir: &Path,
+    out: &Path,
+    opts: &ReduceOptions,
+    folder_format: &dyn crate::data::TableFormat,
+) -> Result<ReduceSummary, ReduceError> {
     let t0 = std::time::Instant::now();
     let (ds, mut summary) = reduce_to_dataset(raw_dir, opts)?;
-    ds.save(out_dir)?;
+    ds.write_to(out, folder_format)?;
     summary.elapsed_s = t0.elapsed().as_secs_f64();
     Ok(summary)
 }
@@ -348,6 +365,37 @@ struct White {
 pub fn reduce_to_dataset(
     raw_dir: &Path,
     opts: &ReduceOptions,
+) -> Result<(Dataset, ReduceSummary), ReduceError> {
+    reduce_impl(raw_dir, opts, None, None)
+}
+
+/// A dark epoch's identity: the reference block (first and last record) and (gain, exposure)
+/// bits. A closed block's mean dark never changes as a run grows.
+type DarkId = ((usize, usize), (u64, u64));
+
+/// Frame statistics kept between reductions of a growing RUN folder ([`live`]): the ROI
+/// statistics of each frame under the dark it used, and each dark epoch's mean. Entries are
+/// keyed by everything they depend on, so a reuse gives bit-identical numbers.
+#[derive(Clone, Debug, Default)]
+pub struct ReduceCache {
+    stats: HashMap<(usize, String, Option<DarkId>), RoiStats>,
+    darks: HashMap<DarkId, Vec<f64>>,
+}
+
+impl ReduceCache {
+    /// Frames whose ROI statistics are kept.
+    pub fn frames(&self) -> usize {
+        self.stats.len()
+    }
+}
+
+/// The reduction of [`reduce_to_dataset`]; `limit` = reduce only the first `limit` frames
+/// (a prefix of a run in progress: no DHRF); `cache` = reuse and keep frame statistics.
+pub(crate) fn reduce_impl(
+    raw_dir: &Path,
+    opts: &ReduceOptions,
+    limit: Option<usize>,
+    mut cache: Option<&mut ReduceCache>,
 ) -> Result<(Dataset, ReduceSummary), ReduceError> {
     let t0 = std::time::Instant::now();
     let read_text = |p: &Path| -> Result<String, ReduceError> {
@@ -375,7 +423,11 @@ pub fn reduce_to_dataset(
     let cal_path = raw_dir.join(&run.calibration);
     let cal = Calibration::parse(&read_text(&cal_path)?, &cal_path.display().to_string())?;
     let idx_path = raw_dir.join(FRAMES_CSV);
-    let index = FrameIndex::parse(&read_text(&idx_path)?, &idx_path.display().to_string())?;
+    let mut index = FrameIndex::parse(&read_text(&idx_path)?, &idx_path.display().to_string())?;
+    if let Some(n) = limit {
+        index.records.truncate(n);
+        index.lines.truncate(n);
+    }
     let recs = &index.records;
     let bit_depth = run.camera.bit_depth;
 
@@ -491,9 +543,14 @@ pub fn reduce_to_dataset(
     }
     let mut epoch_keys: Vec<(usize, DKey)> = dark_epochs.keys().copied().collect();
     epoch_keys.sort_unstable();
+    let dark_id = |k: &(usize, DKey)| -> DarkId { (blocks[k.0], k.1) };
+    let shared = cache.as_deref();
     let dark_data: Vec<Result<Vec<f64>, ReduceError>> = epoch_keys
         .par_iter()
         .map(|k| {
+            if let Some(d) = shared.and_then(|c| c.darks.get(&dark_id(k))) {
+                return Ok(d.clone());
+            }
             let list = &dark_epochs[k];
             let mut acc = vec![0.0; roi_box.pixels()];
             for &i in list {
@@ -512,7 +569,11 @@ pub fn reduce_to_dataset(
         .collect();
     let mut darks: HashMap<(usize, DKey), Vec<f64>> = HashMap::new();
     for (k, d) in epoch_keys.iter().zip(dark_data) {
-        darks.insert(*k, d?);
+        let d = d?;
+        if let Some(c) = cache.as_deref_mut() {
+            c.darks.entry(dark_id(k)).or_insert_with(|| d.clone());
+        }
+        darks.insert(*k, d);
     }
 
     // Which dark each frame uses (located errors before the heavy work).
@@ -543,9 +604,14 @@ pub fn reduce_to_dataset(
     let work: Vec<usize> = (0..n_rec)
         .filter(|&i| recs[i].kind != FrameKind::Dark)
         .collect();
+    let stat_key = |i: usize| (i, recs[i].file.clone(), dark_of[i].map(|k| dark_id(&k)));
+    let shared = cache.as_deref();
     let stats_res: Vec<Result<RoiStats, ReduceError>> = work
         .par_iter()
         .map(|&i| {
+            if let Some(s) = shared.and_then(|c| c.stats.get(&stat_key(i))) {
+                return Ok(*s);
+            }
             let r = &recs[i];
             let tr = r.theta_r_deg.unwrap_or(0.0);
             let roi = run.roi_at(tr).ok_or_else(|| {
@@ -568,7 +634,11 @@ pub fn reduce_to_dataset(
         .collect();
     let mut fstats: Vec<Option<RoiStats>> = vec![None; n_rec];
     for (&i, s) in work.iter().zip(stats_res) {
-        fstats[i] = Some(s?);
+        let s = s?;
+        if let Some(c) = cache.as_deref_mut() {
+            c.stats.entry(stat_key(i)).or_insert(s);
+        }
+        fstats[i] = Some(s);
     }
     let radiance = |i: usize| -> Meas {
         let s = fstats[i].unwrap_or(RoiStats {
@@ -926,7 +996,7 @@ pub fn reduce_to_dataset(
 
     // DHRF.
     let mut dhrf_rows = 0;
-    if run.mode == RunMode::Brf && opts.dhrf && !dpts.is_empty() {
+    if run.mode == RunMode::Brf && opts.dhrf && limit.is_none() && !dpts.is_empty() {
         let res = dhrf::dhrf_points(
             &dpts,
             std::slice::from_ref(&run.leaf_id),
