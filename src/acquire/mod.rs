@@ -31,6 +31,7 @@
 //!   frames/000000.csv   one 10-bit frame per row of frames.csv
 //!   plan.toml           the effective plan (for resuming; the reduction may ignore it)
 //!   journal.jsonl       per-frame integrity record (for resuming; the reduction may ignore it)
+//!   fit_live.json       with `--fit MODEL`: every live estimate and the final fit ([`live`])
 //! ```
 //!
 //! ## `RUN/run.toml`

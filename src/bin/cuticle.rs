@@ -646,6 +646,7 @@ fn run(cli: Cli) -> Result<()> {
                             .collect::<Result<_, _>>()?,
                         ..Default::default()
                     };
+                    cuticle::fit::roles(m.as_ref(), &spec)?; // bad names fail before anything moves
                     let mut l = cuticle::acquire::LiveFit::new(obs, &p, &out, m, spec, vec![]);
                     let s = cuticle::acquire::run_acquisition(&p, &mut devices, &out, &mut l)?;
                     if s.complete {

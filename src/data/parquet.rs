@@ -5,7 +5,8 @@
 //! text columns as `String`, `mode` as a nullable `String` column written only when some row
 //! has a mode (as for CSV). On read, number columns may also be integers (converted to f64)
 //! or text (parsed like a CSV cell); text columns may be `String` or categorical. A null in a
-//! number or required text column is an error; a null `mode` is "unspecified". Every record
+//! number column is an error; a null text cell reads as an empty CSV cell (an error for
+//! `leaf_id`, `channel`, `quantity`; "unspecified" for `mode`). Every record
 //! goes through the same checks as CSV ([`push_record`](super::csv::push_record),
 //! [`Dataset::validate`]), located as `file:row R:column C` (1-based data row and column).
 //!
@@ -167,13 +168,6 @@ mod imp {
                     Some(Col::Null) | None => Err(null_cell(at(f), name)),
                 }
             };
-            // A null in a required text column (a CSV empty cell gives its own error below;
-            // a null has no text at all).
-            for f in [Field::LeafId, Field::Channel, Field::Quantity] {
-                if text(f).is_none() {
-                    return Err(null_cell(at(f), f.name()));
-                }
-            }
             let cells = Cells {
                 text: &text,
                 num: &num,

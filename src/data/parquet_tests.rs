@@ -397,7 +397,12 @@ mod with_feature {
         let mut cols = base("channel");
         cols.insert(5, Column::new("channel".into(), vec![None, Some("s")]));
         let e = Parquet.read(&to_bytes(cols), "n2.parquet").unwrap_err();
+        assert_eq!(e.kind(), Some(ErrorKind::UnknownChannel), "{e}");
         assert_eq!(e.location().unwrap().pos, Pos::RowCol(1, 6), "{e}");
+        // … as an empty CSV cell does.
+        let ec = Dataset::from_csv_str(&table(&["leaf1,30,30,180,550,,brf,0.12,0.002"]), "t.csv")
+            .unwrap_err();
+        assert_eq!(ec.kind(), Some(ErrorKind::UnknownChannel), "{ec}");
         // No rows; not Parquet at all.
         let e = Parquet
             .read(

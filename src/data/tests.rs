@@ -135,7 +135,7 @@ fn dataset_folder_missing_manifest_is_an_error() {
     std::fs::remove_file(dir.join(DATA_CSV)).unwrap();
     let e = Dataset::load(&dir).unwrap_err();
     assert_eq!(e.kind(), Some(ErrorKind::MissingFile), "{e}");
-    let e = Dataset::load(&dir.join("x.parquet")).unwrap_err();
+    let e = Dataset::load(&dir.join("x.xlsx")).unwrap_err();
     assert_eq!(e.kind(), Some(ErrorKind::UnknownFormat), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

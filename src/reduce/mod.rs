@@ -96,8 +96,9 @@
 //! 4. σ: first order through every step. The white reference's part is common to all rows
 //!    that use one white set (they are correlated; the manifest says so).
 //! 5. DHRF (mode brf only, [`dhrf()`]): rows with mode `dhrf`, channels total/pol/unpol.
-//! 6. `DATASET/data.csv` + `DATASET/manifest.toml`, every method and assumption written to the
-//!    manifest's provenance notes. [`stats`] gives the T28 table (`cuticle stats DATASET`).
+//! 6. `DATASET/data.csv` (or `data.parquet`, [`reduce_run_to`]) + `DATASET/manifest.toml`,
+//!    every method and assumption written to the manifest's provenance notes. [`LiveReducer`]
+//!    reduces a run in progress, prefix by prefix, to the same rows. [`stats`] gives the T28 table (`cuticle stats DATASET`).
 
 mod dhrf;
 mod frame;
