@@ -31,6 +31,7 @@
 //!   frames/000000.csv   one 10-bit frame per row of frames.csv
 //!   plan.toml           the effective plan (for resuming; the reduction may ignore it)
 //!   journal.jsonl       per-frame integrity record (for resuming; the reduction may ignore it)
+//!   fit_live.json       with `--fit MODEL`: every live estimate and the final fit ([`live`])
 //! ```
 //!
 //! ## `RUN/run.toml`
@@ -134,6 +135,7 @@ pub mod device;
 pub mod emulator;
 pub mod frame;
 pub mod lctf;
+pub mod live;
 pub mod marlin;
 pub mod plan;
 pub mod rng;
@@ -148,6 +150,7 @@ pub use device::{
     Axis, AxisSet, Camera, DeviceError, Goniometer, ManualStage, ManualStep, Polarizer, Target,
 };
 pub use frame::{Frame, FrameError};
+pub use live::{geometry_boundaries, LiveEstimate, LiveFit, FIT_LIVE_JSON};
 pub use plan::{load_plan, parse_plan, plan_estimate, PlanError, PlanEstimate, ScanMode, ScanPlan};
 pub use run::{
     run_acquisition, verify_run, AcquireObserver, AcquireSummary, AcquisitionError, AutoObserver,
