@@ -339,17 +339,7 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
         .to_observations(&out_names)
         .map_err(|e| internal(&e))?;
     let n_obs = obs.len();
-    let spec = FitSpec {
-        free: vec!["sigma_nm".into()],
-        per_band: vec!["k_l".into()],
-        fixed: names
-            .iter()
-            .filter(|n| !matches!(**n, "sigma_nm" | "k_l"))
-            .map(|n| (n.to_string(), truth_of(n)))
-            .collect(),
-        start: vec![("sigma_nm".into(), 30.0), ("k_l".into(), 0.1)],
-        bounds: vec![("sigma_nm".into(), 10.0, 250.0)],
-    };
+    let spec = crate::recovery::thesis_fit_spec(&names, truth_of);
     let fit = fit_lm(mirror.clone(), obs.clone(), &spec).map_err(|e| internal(&e))?;
     let json = serde_json::to_string_pretty(&fit).map_err(|e| internal(&e))?;
     let fit_json = out.join("fit.json");

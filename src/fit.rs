@@ -159,6 +159,22 @@ pub struct FittedParam {
     pub bound: String,
 }
 
+impl FittedParam {
+    /// `name = value ± stderr`, or `name = value (no stderr: why)` — one parameter of a one-line
+    /// report.
+    pub fn brief(&self) -> String {
+        match self.stderr {
+            Some(se) => format!("{} = {:.6} ± {:.3e}", self.name, self.value, se),
+            None => format!(
+                "{} = {:.6} (no stderr: {})",
+                self.name,
+                self.value,
+                self.stderr_missing.as_deref().unwrap_or("?")
+            ),
+        }
+    }
+}
+
 /// A fit report.
 #[derive(Clone, Debug, Serialize)]
 pub struct FitSummary {
@@ -212,15 +228,7 @@ impl FitSummary {
             .params
             .iter()
             .filter(|p| !p.name.contains('['))
-            .map(|p| match p.stderr {
-                Some(se) => format!("{} = {:.6} ± {:.3e}", p.name, p.value, se),
-                None => format!(
-                    "{} = {:.6} (no stderr: {})",
-                    p.name,
-                    p.value,
-                    p.stderr_missing.as_deref().unwrap_or("?")
-                ),
-            })
+            .map(FittedParam::brief)
             .collect();
         let nb = self.params.iter().filter(|p| p.name.contains('[')).count();
         format!(

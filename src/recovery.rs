@@ -303,18 +303,23 @@ pub fn simulate_leaf(
             }
         }
     }
-    let spec = FitSpec {
+    Ok((sigma, obs, thesis_fit_spec(&names, truth)))
+}
+
+/// The thesis mirror fit (SPEC §8): σs free in [10, 250] nm from 30 nm, c(λ) per band from 0.1,
+/// every other parameter of `names` held at `value(name)`.
+pub fn thesis_fit_spec(names: &[&str], value: impl Fn(&str) -> f64) -> FitSpec {
+    FitSpec {
         free: vec!["sigma_nm".into()],
         per_band: vec!["k_l".into()],
         fixed: names
             .iter()
             .filter(|n| !matches!(**n, "sigma_nm" | "k_l"))
-            .map(|n| (n.to_string(), truth(n)))
+            .map(|n| (n.to_string(), value(n)))
             .collect(),
         start: vec![("sigma_nm".into(), 30.0), ("k_l".into(), 0.1)],
         bounds: vec![("sigma_nm".into(), 10.0, 250.0)],
-    };
-    Ok((sigma, obs, spec))
+    }
 }
 
 impl Recovery {

@@ -297,15 +297,7 @@ pub fn estimate_line(e: &LiveEstimate, model: &str) -> String {
     let ps: Vec<String> = e
         .params
         .iter()
-        .map(|p| match p.stderr {
-            Some(se) => format!("{} = {:.6} ± {:.3e}", p.name, p.value, se),
-            None => format!(
-                "{} = {:.6} (no stderr: {})",
-                p.name,
-                p.value,
-                p.stderr_missing.as_deref().unwrap_or("?")
-            ),
-        })
+        .map(crate::fit::FittedParam::brief)
         .collect();
     format!(
         "{head}, {} values: {}{}; chi2/dof = {}; {} (reduce {:.2} s, fit {:.2} s)",
