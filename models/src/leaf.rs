@@ -115,17 +115,14 @@ pub fn surface_reflectance<T: Real>(
 /// geometries every iteration and in every dual pass, and mirror models evaluate the film at
 /// θi for the specular term and again for the diffuse term's transmission; with the wax held
 /// (the thesis fit) each pair is then computed once per fit. A miss only recomputes; memory
-/// is fixed (1024 × 4 entries, 224 KiB per thread).
+/// is fixed (1024 × 4 entries, 224 KiB per thread); see [`crate::memo::SetMemo`].
 fn film_memo(n_w: f64, d: f64, n_sub: f64, theta: f64, lambda_nm: f64) -> (f64, f64) {
+    use crate::memo::SetMemo;
     use std::cell::RefCell;
-    const SETS: usize = 1024;
-    const WAYS: usize = 4;
-    type Key = [u64; 5];
-    type Set = [(Key, f64, f64); WAYS];
     thread_local! {
         // Key [0; 5] (d = 0) never occurs here (d > 0), so the initial entries never match.
-        static MEMO: RefCell<Box<[Set; SETS]>> =
-            RefCell::new(Box::new([[([0; 5], 0.0, 0.0); WAYS]; SETS]));
+        static MEMO: RefCell<SetMemo<5, (f64, f64), 4>> =
+            RefCell::new(SetMemo::new(10, [0; 5], (0.0, 0.0)));
     }
     let key = [
         n_w.to_bits(),
@@ -134,20 +131,10 @@ fn film_memo(n_w: f64, d: f64, n_sub: f64, theta: f64, lambda_nm: f64) -> (f64, 
         theta.to_bits(),
         lambda_nm.to_bits(),
     ];
-    let h = key.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, k| {
-        (h ^ k).wrapping_mul(0x9e37_79b9_7f4a_7c15).rotate_left(23)
-    });
-    let set = (h >> (64 - SETS.trailing_zeros())) as usize;
     MEMO.with(|m| {
-        let mut m = m.borrow_mut();
-        let ways = &mut m[set];
-        if let Some(e) = ways.iter().find(|e| e.0 == key) {
-            return (e.1, e.2);
-        }
-        let (rs, rp) = surface_reflectance_of(n_w, d, n_sub, theta, lambda_nm);
-        ways.rotate_right(1);
-        ways[0] = (key, rs, rp);
-        (rs, rp)
+        m.borrow_mut().get_or_insert_with(key, || {
+            surface_reflectance_of(n_w, d, n_sub, theta, lambda_nm)
+        })
     })
 }
 

@@ -11,6 +11,7 @@
 #![warn(missing_docs)]
 
 pub mod complex;
+pub mod memo;
 pub mod model;
 pub mod scalar;
 pub mod special;

@@ -4,7 +4,7 @@ use super::FitProblem;
 use crate::solve::lm::{EvalError, LeastSquaresProblem};
 
 fn check_finite(what: &'static str, v: &[f64]) -> Result<(), EvalError> {
-    match v.iter().position(|x| !x.is_finite()) {
+    match crate::solve::lm::first_non_finite(v) {
         Some(index) => Err(EvalError::NonFinite {
             what,
             index,

@@ -38,6 +38,10 @@ use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::Arc;
 
+/// One evaluation pass of [`FitProblem::residuals_jacobian`]: derivative parts (or values of
+/// a value pass), and the values of a dual pass that also supplies the residuals (else empty).
+type PassOutput = (Vec<f64>, Vec<f64>);
+
 /// One observed value: a model output at a geometry, with its standard deviation.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Observation {
@@ -597,19 +601,25 @@ impl FitProblem {
             .filter(|(_, s)| matches!(s, Source::Free(_) | Source::PerBand(_)))
             .map(|(k, _)| k)
             .collect();
+        // With a free parameter the residuals come from the real parts of its dual pass (the
+        // same arithmetic as the value pass), so a value pass is only needed without one.
+        let first_free = free_params.first().copied();
         let tasks: Vec<(usize, Option<usize>)> = (0..self.groups.len())
             .flat_map(|gi| {
-                std::iter::once((gi, None)).chain(free_params.iter().map(move |&k| (gi, Some(k))))
+                let value = first_free.is_none().then_some((gi, None));
+                value
+                    .into_iter()
+                    .chain(free_params.iter().map(move |&k| (gi, Some(k))))
             })
             .collect();
-        let run = |&(gi, k): &(usize, Option<usize>)| -> Result<Vec<f64>, ModelError> {
+        let run = |&(gi, k): &(usize, Option<usize>)| -> Result<PassOutput, ModelError> {
             let g = &self.groups[gi];
             let p = &params[gi];
             match k {
                 None => {
                     let mut out = vec![0.0; g.geoms.len() * n_out];
                     self.model.eval(p, &g.geoms, &mut out)?;
-                    Ok(out)
+                    Ok((out, Vec::new()))
                 }
                 Some(k) => {
                     let mut pd: Vec<Dual> = p.iter().map(|&v| Dual::new(v, 0.0)).collect();
@@ -623,27 +633,34 @@ impl FitProblem {
                     }
                     let mut od = vec![Dual::default(); g.geoms.len() * n_out];
                     self.model.eval_dual(&pd, &g.geoms, &mut od)?;
-                    Ok(od.iter().map(|d| d.eps).collect())
+                    let values = if Some(k) == first_free {
+                        od.iter().map(|d| d.re).collect()
+                    } else {
+                        Vec::new()
+                    };
+                    Ok((od.iter().map(|d| d.eps).collect(), values))
                 }
             }
         };
         let work: usize =
             self.groups.iter().map(|g| g.geoms.len()).sum::<usize>() * (1 + free_params.len());
-        let results: Vec<Result<Vec<f64>, ModelError>> =
+        let results: Vec<Result<PassOutput, ModelError>> =
             if work >= 512 && rayon::current_num_threads() > 1 {
                 tasks.par_iter().map(run).collect()
             } else {
                 tasks.iter().map(run).collect()
             };
         for (&(gi, k), res) in tasks.iter().zip(results) {
-            let vals = res?;
+            let (vals, values) = res?;
             let g = &self.groups[gi];
-            match k {
-                None => {
-                    for &(i, slot, kk) in &g.obs {
-                        r[i] = (vals[slot * n_out + kk] - self.obs[i].value) / self.obs[i].sigma;
-                    }
+            let values = if k.is_none() { &vals } else { &values };
+            if !values.is_empty() {
+                for &(i, slot, kk) in &g.obs {
+                    r[i] = (values[slot * n_out + kk] - self.obs[i].value) / self.obs[i].sigma;
                 }
+            }
+            match k {
+                None => {}
                 Some(k) => {
                     let col = match self.sources[k] {
                         Source::Free(c) => c,

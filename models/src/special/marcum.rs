@@ -1061,37 +1061,23 @@ fn has_eps<T: Real>(x: T) -> bool {
     x.eps() != 0.0
 }
 
-/// Sets × ways of the per-thread memo of [`marcum_q1_p1_memo`] (sets a power of two).
-const MEMO_SETS: usize = 1024;
-const MEMO_WAYS: usize = 4;
-
-/// [`marcum_q1_p1`] through a small per-thread, 4-way set-associative memo keyed by the exact
-/// bits of (a, b): the same numbers, computed once. A fit or a sampler re-evaluates a model at
-/// the same geometries many times, and where lc is held the Marcum arguments repeat exactly
-/// (σrel/σs depends on lc, θi and λ only, SPEC §4), so the ~1 µs series becomes a lookup. With
-/// 4096 entries a thesis mirror curve (37 angles × 36 bands) fits; a miss only recomputes (the
-/// newest entry goes first in its set, the oldest leaves). Memory is fixed: 128 KiB per thread.
+/// [`marcum_q1_p1`] through a per-thread, 4-way set-associative [`crate::memo::SetMemo`] keyed
+/// by the exact bits of (a, b): the same numbers, computed once. A fit or a sampler
+/// re-evaluates a model at the same geometries many times, and where lc is held the Marcum
+/// arguments repeat exactly (σrel/σs depends on lc, θi and λ only, SPEC §4), so the ~1 µs
+/// series becomes a lookup. With 8192 entries the ~3000 argument pairs of a thesis mirror fit
+/// (37 angles × 36 bands) fit; a miss only recomputes. Memory is fixed: 256 KiB per thread.
 pub fn marcum_q1_p1_memo(a: f64, b: f64) -> (f64, f64) {
+    use crate::memo::SetMemo;
     use std::cell::RefCell;
-    // (a bits, b bits, Q₁, P₁); the initial entries hold (0, 0) ↦ (1, 0), a true value.
-    type Set = [(u64, u64, f64, f64); MEMO_WAYS];
     thread_local! {
-        static MEMO: RefCell<Box<[Set; MEMO_SETS]>> =
-            RefCell::new(Box::new([[(0, 0, 1.0, 0.0); MEMO_WAYS]; MEMO_SETS]));
+        // The initial entries hold (0, 0) ↦ (1, 0), a true value.
+        static MEMO: RefCell<SetMemo<2, (f64, f64), 4>> =
+            RefCell::new(SetMemo::new(11, [0, 0], (1.0, 0.0)));
     }
-    let (ka, kb) = (a.to_bits(), b.to_bits());
-    let h = (ka ^ kb.rotate_left(29)).wrapping_mul(0x9e37_79b9_7f4a_7c15);
-    let set = (h >> (64 - MEMO_SETS.trailing_zeros())) as usize;
     MEMO.with(|m| {
-        let mut m = m.borrow_mut();
-        let ways = &mut m[set];
-        if let Some(e) = ways.iter().find(|e| e.0 == ka && e.1 == kb) {
-            return (e.2, e.3);
-        }
-        let (q, p) = marcum_q1_p1(a, b);
-        ways.rotate_right(1);
-        ways[0] = (ka, kb, q, p);
-        (q, p)
+        m.borrow_mut()
+            .get_or_insert_with([a.to_bits(), b.to_bits()], || marcum_q1_p1(a, b))
     })
 }
 

@@ -55,6 +55,7 @@
 mod multistart;
 pub mod nist;
 mod problem;
+mod qr;
 mod report;
 mod settings;
 mod subproblem;
@@ -66,7 +67,7 @@ mod tests;
 pub use multistart::{
     multi_start, DistinctMinimum, MultiStartReport, MultiStartSettings, StartRun,
 };
-pub use problem::{Bounds, EvalError, LeastSquaresProblem};
+pub use problem::{first_non_finite, Bounds, EvalError, LeastSquaresProblem};
 pub use report::{
     BoundState, ConvergenceCriterion, DirectionTerm, LmReport, MissingStderr, ParamEstimate,
     Termination, UnidentifiableDirection,

@@ -105,3 +105,36 @@ impl Bounds {
             && self.upper.iter().all(|u| *u == f64::INFINITY)
     }
 }
+
+/// Index of the first non-finite entry of `v`, if any. The common all-finite case is one
+/// branch-free (vectorised) pass; the position is searched only when something is wrong.
+pub fn first_non_finite(v: &[f64]) -> Option<usize> {
+    // 0·x is 0 for finite x and NaN for ±∞ or NaN.
+    let all = v.chunks(8).fold(0.0f64, |acc, c| {
+        acc + c.iter().map(|x| 0.0 * x).sum::<f64>()
+    });
+    if all == 0.0 {
+        None
+    } else {
+        v.iter().position(|x| !x.is_finite())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::first_non_finite;
+
+    #[test]
+    fn lm_first_non_finite_finds_the_first_bad_entry() {
+        let mut v = vec![1.0; 37];
+        assert_eq!(first_non_finite(&v), None);
+        assert_eq!(first_non_finite(&[]), None);
+        v[20] = f64::INFINITY;
+        v[30] = f64::NAN;
+        assert_eq!(first_non_finite(&v), Some(20));
+        v[3] = f64::NEG_INFINITY;
+        assert_eq!(first_non_finite(&v), Some(3));
+        // Huge finite values whose sum would overflow are still finite.
+        assert_eq!(first_non_finite(&[f64::MAX; 20]), None);
+    }
+}

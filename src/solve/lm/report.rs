@@ -271,6 +271,13 @@ pub(crate) fn analyse(st: FinalState<'_>) -> Uncertainty {
                     js[(r, c)] = col[r] * inv;
                 }
             }
+            // A tall J D⁻¹ = Q R has the singular values and right vectors of its p × p R:
+            // factor first (sparse-aware, see `qr::factor`), then the small SVD.
+            let js = if m >= 2 * p {
+                super::qr::factor(&js, &nalgebra::DVector::zeros(js.nrows())).0
+            } else {
+                js
+            };
             let svd = nalgebra::linalg::SVD::try_new(js, false, true, f64::EPSILON, 10_000);
             match svd {
                 None => {
@@ -327,8 +334,9 @@ pub(crate) fn analyse(st: FinalState<'_>) -> Uncertainty {
                                     *v /= big;
                                 }
                             }
-                            // Largest-magnitude term positive, for a stable description.
-                            if let Some(first) = dx.iter().find(|v| v.abs() == 1.0) {
+                            // The first term of (nearly, 1e-9) the largest magnitude positive,
+                            // for a description that rounding cannot flip.
+                            if let Some(first) = dx.iter().find(|v| v.abs() >= 1.0 - 1e-9) {
                                 if *first < 0.0 {
                                     for v in dx.iter_mut() {
                                         *v = -*v;

@@ -466,7 +466,7 @@ fn rank_deficient_sum_names_unidentifiable_direction() {
     assert_eq!(dir.terms.len(), 2, "{dir:?}");
     assert_eq!(dir.terms[0].name, "a");
     assert_eq!(dir.terms[1].name, "b");
-    assert!((dir.terms[0].coefficient - 1.0).abs() < 1e-9);
+    assert!((dir.terms[0].coefficient - 1.0).abs() < 1e-9, "{dir:?}");
     assert!((dir.terms[1].coefficient + 1.0).abs() < 1e-9);
     assert_eq!(dir.description, "+1·a −1·b");
     assert_eq!(r.params[0].missing, Some(MissingStderr::Singular));

@@ -34,7 +34,8 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::problem::{Bounds, EvalError, LeastSquaresProblem};
+use super::problem::{first_non_finite, Bounds, EvalError, LeastSquaresProblem};
+use super::qr::factor;
 use super::report::{analyse, BoundState, ConvergenceCriterion, FinalState, LmReport, Termination};
 use super::settings::LmSettings;
 use super::subproblem::{
@@ -207,8 +208,8 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
         if let Err(e) = self.problem.residuals(&self.x_full, r.as_mut_slice()) {
             return self.fail(e);
         }
-        if let Some((i, v)) = r.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            let v = *v;
+        if let Some(i) = first_non_finite(r.as_slice()) {
+            let v = r[i];
             return self.fail(EvalError::NonFinite {
                 what: "residual",
                 index: i,
@@ -234,13 +235,8 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
         if let Err(e) = res {
             return self.fail(e);
         }
-        if let Some((i, v)) = self
-            .r_scratch
-            .iter()
-            .enumerate()
-            .find(|(_, v)| !v.is_finite())
-        {
-            let v = *v;
+        if let Some(i) = first_non_finite(&self.r_scratch) {
+            let v = self.r_scratch[i];
             return self.fail(EvalError::NonFinite {
                 what: "residual",
                 index: i,
@@ -248,17 +244,29 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
             });
         }
         let nf = self.n_full;
-        for (k, &j) in self.free.iter().enumerate() {
-            for i in 0..self.m {
-                let v = self.jac_buf[i * nf + j];
-                if !v.is_finite() {
-                    return self.fail(EvalError::NonFinite {
-                        what: "jacobian",
-                        index: i * nf + j,
-                        value: v,
-                    });
+        if first_non_finite(&self.jac_buf).is_some() {
+            let free = self.free;
+            let bad = (0..self.m)
+                .flat_map(|i| free.iter().map(move |&j| i * nf + j))
+                .find(|&t| !self.jac_buf[t].is_finite());
+            if let Some(t) = bad {
+                let value = self.jac_buf[t];
+                return self.fail(EvalError::NonFinite {
+                    what: "jacobian",
+                    index: t,
+                    value,
+                });
+            }
+        }
+        // Row-major buffer → column-major matrix in blocks of rows that stay in cache.
+        const BLOCK: usize = 64;
+        for i0 in (0..self.m).step_by(BLOCK) {
+            let i1 = (i0 + BLOCK).min(self.m);
+            for (k, &j) in self.free.iter().enumerate() {
+                let dst = &mut jac.column_mut(k);
+                for i in i0..i1 {
+                    dst[i] = self.jac_buf[i * nf + j];
                 }
-                jac[(i, k)] = v;
             }
         }
         if let Some(r) = r {
@@ -309,113 +317,6 @@ fn in_bounds_strict(x: &DVector<f64>, lower: &[f64], upper: &[f64]) -> bool {
 /// Column norms of `J`.
 fn col_norms(j: &DMatrix<f64>) -> DVector<f64> {
     DVector::from_iterator(j.ncols(), j.column_iter().map(|c| c.norm()))
-}
-
-/// Thin QR of `J`: an upper-triangular `n × n` factor `R` (`RᵀR = JᵀJ`, zero rows where
-/// `m < n` or `J` is rank deficient) and the first `n` entries of `Qᵀf` for the same `Q`.
-///
-/// A dense or small `J` (at least half its entries nonzero, or m·n² < 10⁵) is factored by
-/// Householder reflections. A sparse one by Givens rotations folding `J` into `R` row by row, with the columns taken in order of
-/// how many rows they touch (fewest first), skipping zero entries. For a dense `J` this is
-/// ordinary Givens QR (as stable as Householder); for the block-sparse Jacobians of per-band
-/// fits (a row touches its band's columns and the shared ones) a row costs O(n) instead of
-/// O(n²): the thesis mirror fit (2 664 × 37) factors ~30× faster than by dense Householder.
-/// When the order differs from the natural one, `R P` is brought back to triangular form by
-/// one dense `n × n` QR (negligible).
-fn factor(j: &DMatrix<f64>, f: &DVector<f64>) -> (DMatrix<f64>, DVector<f64>) {
-    let (m, n) = j.shape();
-    let nnz: Vec<usize> = (0..n)
-        .map(|c| j.column(c).iter().filter(|v| **v != 0.0).count())
-        .collect();
-    // Dense (or small) J: Householder, the path the NIST StRD validation was measured on.
-    if m < n || 2 * nnz.iter().sum::<usize>() > m * n || m * n * n < 100_000 {
-        return factor_householder(j, f);
-    }
-    // Column order: ascending count of nonzero rows (stable, so dense J keeps its order).
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by_key(|&c| nnz[c]);
-    let natural = order.iter().enumerate().all(|(k, &c)| k == c);
-    // R in the permuted order, row-major (row k = pivot k), its right-hand side, and whether a
-    // row has been placed.
-    let mut r = vec![0.0; n * n];
-    let mut qtf = vec![0.0; n];
-    let mut placed = vec![false; n];
-    let mut w = vec![0.0; n];
-    for i in 0..m {
-        let mut first = n;
-        for (k, &c) in order.iter().enumerate() {
-            w[k] = j[(i, c)];
-            if w[k] != 0.0 && first == n {
-                first = k;
-            }
-        }
-        let mut wf = f[i];
-        let mut k = first;
-        while k < n {
-            if w[k] == 0.0 {
-                k += 1;
-                continue;
-            }
-            let row = &mut r[k * n..(k + 1) * n];
-            if !placed[k] {
-                row[k..].copy_from_slice(&w[k..]);
-                qtf[k] = wf;
-                placed[k] = true;
-                break;
-            }
-            // Rotate (row, w) so that w[k] vanishes: [c s; −s c] on (row_k, w).
-            let (a, b) = (row[k], w[k]);
-            let h = a.hypot(b);
-            let (cs, sn) = (a / h, b / h);
-            row[k] = h;
-            w[k] = 0.0;
-            for t in k + 1..n {
-                let (x, y) = (row[t], w[t]);
-                if x == 0.0 && y == 0.0 {
-                    continue;
-                }
-                row[t] = cs * x + sn * y;
-                w[t] = cs * y - sn * x;
-            }
-            let (x, y) = (qtf[k], wf);
-            qtf[k] = cs * x + sn * y;
-            wf = cs * y - sn * x;
-            k += 1;
-        }
-    }
-    let rp = DMatrix::from_row_slice(n, n, &r);
-    let qtf = DVector::from_vec(qtf);
-    if natural {
-        return (rp, qtf);
-    }
-    // R_p is triangular in the permuted order: A = R_p Pᵀ has the original column order and
-    // AᵀA = JᵀJ; one small QR makes it triangular again, its Qᵀ applied to Qᵀf.
-    let mut a = DMatrix::zeros(n, n);
-    for (k, &c) in order.iter().enumerate() {
-        a.set_column(c, &rp.column(k));
-    }
-    let qr = a.qr();
-    let mut b = qtf;
-    qr.q_tr_mul(&mut b);
-    (qr.r(), b)
-}
-
-/// [`factor`] by nalgebra's Householder QR (padded with zero rows when `m < n`).
-fn factor_householder(j: &DMatrix<f64>, f: &DVector<f64>) -> (DMatrix<f64>, DVector<f64>) {
-    let (m, n) = j.shape();
-    let (a, mut b) = if m >= n {
-        (j.clone(), f.clone())
-    } else {
-        let mut a = DMatrix::zeros(n, n);
-        a.rows_mut(0, m).copy_from(j);
-        let mut b = DVector::zeros(n);
-        b.rows_mut(0, m).copy_from(f);
-        (a, b)
-    };
-    let qr = a.qr();
-    qr.q_tr_mul(&mut b);
-    let r = qr.r();
-    (r, b.rows(0, n).into_owned())
 }
 
 /// Gradient cosine measure (see [`LmSettings::gtol`]).
@@ -557,7 +458,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
 
     let eps = f64::EPSILON;
     let mut cost = 0.5 * f.norm_squared();
-    let mut g = jac.transpose() * &f;
+    let mut g = jac.tr_mul(&f);
     let mut norms = col_norms(&jac);
     let mut scale_inv = if settings.jacobian_scaling {
         norms.map(|c| if c > 0.0 { c } else { 1.0 })
@@ -668,7 +569,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
             }
         };
         let parts = SvdParts {
-            uf: u.transpose() * &qtf2,
+            uf: u.tr_mul(&qtf2),
             v: vt.transpose(),
             s: svd.singular_values.clone(),
             m,
@@ -697,7 +598,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
                     if ev.residuals(&xh, &mut f_aux) {
                         let jv = &jac * &st.step;
                         let rvv = ((&f_aux - &f) / h - jv) * (2.0 / h);
-                        let b = d.component_mul(&(jac.transpose() * rvv));
+                        let b = d.component_mul(&jac.tr_mul(&rvv));
                         let a_hat = solve_damped(&parts, &b, alpha);
                         let ratio = 2.0 * a_hat.norm() / st.step_hat.norm();
                         if ratio.is_finite() && ratio <= geo.max_ratio {
@@ -783,7 +684,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
                 std::mem::swap(&mut f, &mut f_new);
                 std::mem::swap(&mut jac, &mut jac_new);
                 cost = cost_new;
-                g = jac.transpose() * &f;
+                g = jac.tr_mul(&f);
                 norms = col_norms(&jac);
                 if settings.jacobian_scaling {
                     for j in 0..n {
@@ -867,7 +768,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
             if cost_try > cost_ref + noise {
                 break;
             }
-            let g_try = jac_try.transpose() * &f_try;
+            let g_try = jac_try.tr_mul(&f_try);
             let norms_try = col_norms(&jac_try);
             let (v_try, dv_try) = coleman_li(&x_try, &g_try, &lb, &ub);
             let gm_try = gradient_measure(&g_try, &norms_try, f_try.norm(), &v_try, &dv_try);
@@ -969,91 +870,5 @@ fn assemble<P: ?Sized>(
         condition_number: unc.condition_number,
         relative_singular_values: unc.relative_singular_values,
         unidentifiable: unc.unidentifiable,
-    }
-}
-
-#[cfg(test)]
-mod factor_tests {
-    use super::{factor, factor_householder};
-    use nalgebra::{DMatrix, DVector};
-
-    fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (*seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    }
-
-    /// RᵀR = JᵀJ, Rᵀ(Qᵀf) = Jᵀf, R upper triangular, ‖Qᵀf‖ ≤ ‖f‖.
-    fn check(j: &DMatrix<f64>, f: &DVector<f64>) {
-        let (r, qtf) = factor(j, f);
-        check_pair(j, f, &r, &qtf);
-    }
-
-    fn check_pair(j: &DMatrix<f64>, f: &DVector<f64>, r: &DMatrix<f64>, qtf: &DVector<f64>) {
-        let n = j.ncols();
-        assert_eq!(r.shape(), (n, n));
-        for c in 0..n {
-            for row in c + 1..n {
-                assert_eq!(r[(row, c)], 0.0, "below the diagonal at ({row}, {c})");
-            }
-        }
-        let jtj = j.transpose() * j;
-        let scale = jtj.amax().max(1e-300);
-        assert!((r.transpose() * r - &jtj).amax() <= 1e-13 * scale);
-        let jtf = j.transpose() * f;
-        let gscale = (j.amax() * f.amax()).max(1e-300) * j.nrows() as f64;
-        assert!((r.transpose() * qtf - jtf).amax() <= 1e-13 * gscale);
-        assert!(qtf.norm() <= f.norm() * (1.0 + 1e-12));
-    }
-
-    #[test]
-    fn lm_factor_dense_block_sparse_rank_deficient_and_short() {
-        let mut seed = 42u64;
-        // Dense (the natural order is kept).
-        let j = DMatrix::from_fn(50, 6, |_, _| lcg(&mut seed));
-        let f = DVector::from_fn(50, |_, _| lcg(&mut seed));
-        check(&j, &f);
-        // Per-band block structure with the shared column first (it is reordered last); large
-        // and sparse enough for the Givens path, which must agree with Householder's R up to
-        // row signs.
-        let (bands, per) = (40, 8);
-        let mut j = DMatrix::zeros(bands * per, bands + 1);
-        for b in 0..bands {
-            for i in 0..per {
-                j[(b * per + i, 0)] = lcg(&mut seed);
-                j[(b * per + i, b + 1)] = lcg(&mut seed);
-            }
-        }
-        let f = DVector::from_fn(bands * per, |_, _| lcg(&mut seed));
-        check(&j, &f);
-        let (rg, _) = factor(&j, &f);
-        let (rh, _) = factor_householder(&j, &f);
-        for k in 0..bands + 1 {
-            let sign = rg[(k, k)].signum() * rh[(k, k)].signum();
-            let d = (rg.row(k) - rh.row(k) * sign).amax();
-            assert!(d <= 1e-12 * rh.amax(), "row {k}: {d:e}");
-        }
-        // A zero column and two equal columns (rank deficient), and m < n.
-        let mut j = DMatrix::from_fn(20, 5, |_, _| lcg(&mut seed));
-        j.column_mut(2).fill(0.0);
-        let c1 = j.column(1).into_owned();
-        j.set_column(4, &c1);
-        check(&j, &DVector::from_fn(20, |_, _| lcg(&mut seed)));
-        let j = DMatrix::from_fn(3, 6, |_, _| lcg(&mut seed));
-        check(&j, &DVector::from_fn(3, |_, _| lcg(&mut seed)));
-        // The Gauss–Newton solution agrees with nalgebra's Householder QR.
-        let j = DMatrix::from_fn(40, 5, |_, _| lcg(&mut seed));
-        let f = DVector::from_fn(40, |_, _| lcg(&mut seed));
-        let (r, qtf) = factor(&j, &f);
-        let x = r.solve_upper_triangular(&qtf).unwrap();
-        let qr = j.clone().qr();
-        let mut b = f.clone();
-        qr.q_tr_mul(&mut b);
-        let x2 = qr
-            .r()
-            .solve_upper_triangular(&b.rows(0, 5).into_owned())
-            .unwrap();
-        assert!((&x - &x2).amax() <= 1e-12 * x2.amax());
     }
 }
