@@ -1,5 +1,6 @@
 //! Model kernel benches (criterion). Targets from the foundation issue: PROSPECT-D full
-//! spectrum (2101 bands, R and T) ≤ 40 µs on one core; thin film ≤ 100 ns per (angle, λ,
+//! spectrum (2101 bands, R and T) ≤ 40 µs on one core (beside it, the same with the derivatives
+//! along K and N − 1, the inversion's Jacobian pass); thin film ≤ 100 ns per (angle, λ,
 //! polarization pair).
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
@@ -32,6 +33,11 @@ fn kernels(c: &mut Criterion) {
     let (mut r, mut t) = (vec![0.0; n], vec![0.0; n]);
     g.bench_function("prospect_d/spectrum/2101", |b| {
         b.iter(|| prospect_d::spectrum(black_box(&p), &mut r, &mut t).expect("valid defaults"))
+    });
+    // R, T and ∂/∂K, ∂/∂(N − 1) at every band: the Jacobian pass of a PROSPECT-D inversion.
+    let mut sg = prospect_d::SpectrumGrad::new();
+    g.bench_function("prospect_d/spectrum_grad/2101", |b| {
+        b.iter(|| prospect_d::spectrum_grad(black_box(&p), &mut sg).expect("valid defaults"))
     });
     g.bench_function("ghs/k_norm/thesis_48deg", |b| {
         b.iter(|| {

@@ -10,14 +10,18 @@
 //!
 //! `F(θ) = RMSE_R(θ) + RMSE_T(θ)`, `RMSE_R = √(Σᵢ (R_model − R)²/n_R)` (likewise T).
 //!
-//! `F` is not a sum of squares, but its stationary points are those of the weighted sum of
-//! squares `Σ w_R²(R_model − R)² + Σ w_T²(T_model − T)²` with `w_R² = 1/(n_R·RMSE_R)`,
-//! `w_T² = 1/(n_T·RMSE_T)` evaluated at the solution (compare the gradients). So the merit is
-//! minimised by a short fixed-point iteration of weighted LM solves ([`Merit::RmseSum`]): a
-//! first solve with `w² = 1/n` (mean squares of R and T, equally weighted), then re-solves from
-//! the previous optimum with the weights of that optimum until the weight ratio `w_R/w_T`
-//! changes by less than 0.1 % (at most [`MAX_REWEIGHTS`] re-solves; each takes one to three
-//! iterations). [`Merit::LeastSquares`] is the plain sum of squares (the maximum-likelihood
+//! `F` is not a sum of squares of fixed residuals, but `F²` is one with weights that follow
+//! `θ` ([`Merit::RmseSum`]): with `d_R = R_model − R`, `ρ_c = RMSE_c` and
+//! `α_c = √(F/(n_c ρ_c))`, `Σ α_R² d_R² + Σ α_T² d_T² = F(ρ_R + ρ_T) = F²` exactly. So one
+//! bounded LM solve of the residuals `α_c(θ) d_c(θ)` minimises the merit itself, with the exact
+//! Jacobian `α_c J_c + d_c ∇α_cᵀ`, `∇α_c = (α_c/2)(∇F/F − ∇ρ_c/ρ_c)`, `∇ρ_c = J_cᵀd_c/(n_c ρ_c)`
+//! (a rank-one term per set; tested against central differences). To keep the weights finite
+//! at an exact fit, `ρ_c` is taken as `√(ρ_c² + δ²)` with `δ = 10⁻⁹` and two residuals
+//! `δ√n_c α_c` complete the identity (a change of ~1e−14 relative on a real leaf). At the
+//! optimum the fixed-weight sum of squares `Σ w_R²(R_model − R)² + Σ w_T²(T_model − T)²`,
+//! `w_c² = 1/(n_c ρ_c)`, is stationary too (compare the gradients); one solve of it from there
+//! (usually stopped at its first gradient test) gives the report's χ² and standard errors, as
+//! before. [`Merit::LeastSquares`] is the plain sum of squares (the maximum-likelihood
 //! estimate for equal white noise on R and T, e.g. simulated leaves).
 //!
 //! # Free parameters and windows (the `prospect` package convention, SPEC §9)
@@ -41,9 +45,11 @@
 //! combination ([`prospect_d::layer_transmission`], [`prospect_d::plate`],
 //! [`prospect_d::pile`]) gives `R, T, ∂/∂K, ∂/∂m`, and then exactly
 //! `∂R/∂C_c = ∂R/∂K · k_c/N`, `∂R/∂N = ∂R/∂m − ∂R/∂K · K/N` for every parameter at once
-//! (tested against central finite differences). Residual-only evaluations use the full-spectrum
-//! fast path [`prospect_d::spectrum`] when the window holds many integer-nm bands, else
-//! [`prospect_d::leaf_rt`] per band.
+//! (tested against central finite differences). When the window holds many integer-nm bands,
+//! Jacobians take the vectorized full-spectrum pass with the same two partials
+//! ([`prospect_d::spectrum_grad`]) and residual-only evaluations the full-spectrum fast path
+//! [`prospect_d::spectrum`]; otherwise the staged chunks above and [`prospect_d::leaf_rt`] per
+//! band.
 //!
 //! # Start values
 //!
@@ -101,13 +107,6 @@ pub const IDX_CM: usize = 6;
 /// Index of α.
 pub const IDX_ALPHA: usize = 7;
 
-/// Most re-solves of the [`Merit::RmseSum`] fixed-point iteration after the first solve.
-pub const MAX_REWEIGHTS: usize = 6;
-/// The fixed-point iteration stops when `RMSE_R/RMSE_T` changes by less than this, relative
-/// (a change of 1 % moves the contents by ~1e-3 of their standard error on ANGERS).
-const REWEIGHT_RTOL: f64 = 1e-2;
-/// The same on the coarse stage.
-const COARSE_REWEIGHT_RTOL: f64 = 3e-3;
 /// Windows with at least this many bands start with a coarse stage.
 const COARSE_MIN_BANDS: usize = 400;
 /// Bands of the coarse stage (about).
@@ -368,7 +367,7 @@ pub struct InversionReport {
     pub dof: i64,
     /// How the final solve ended.
     pub termination: Termination,
-    /// `termination` is a convergence (of every solve of the fixed-point iteration).
+    /// `termination` is a convergence (of every solve of the inversion, coarse stage included).
     pub converged: bool,
     /// Solves made, coarse stage included (module doc).
     pub solves: usize,
@@ -830,17 +829,82 @@ struct LeafProblem<'a> {
     free: &'a [usize],
     /// Full parameter vector (held values; free ones overwritten per evaluation).
     base: [f64; 8],
-    /// Residual weights of R and T.
+    /// Residual weights of R and T (fixed-weight form; ignored when `merit` is set).
     w: [f64; 2],
+    /// Minimise `RMSE_R + RMSE_T` itself (the sum-of-squares form of the module doc, with
+    /// weights that follow `x`), instead of the fixed-weight sum of squares. Needs both R and
+    /// T bands.
+    merit: bool,
 }
 
-impl LeafProblem<'_> {
-    fn full(&self, x: &[f64]) -> [f64; 8] {
-        let mut p = self.base;
-        for (&i, &v) in self.free.iter().zip(x) {
-            p[i] = v;
+/// Regularisation `δ` of the merit form (module doc), in reflectance units: the RMSEs enter
+/// as `ρ̂ = √(Σd²/n + δ²)`, which keeps the weights finite at an exact fit and changes the
+/// merit of a real leaf (RMSE ~ 1e−2) by ~1e−14 relative.
+const MERIT_DELTA: f64 = 1e-9;
+
+/// The merit form at raw residual sums of squares `s = [S_R, S_T]` on `n = [n_R, n_T]`
+/// bands: `ρ̂_c = √(S_c/n_c + δ²)`, `F̂ = ρ̂_R + ρ̂_T` and the weights `α_c = √(F̂/(n_c ρ̂_c))`,
+/// returned as `(ρ̂, F̂, α)`. With them `Σ α_R² d_R² + Σ α_T² d_T² + Σ_c n_c α_c² δ² = F̂²`.
+fn merit_weights(s: [f64; 2], n: [usize; 2]) -> ([f64; 2], f64, [f64; 2]) {
+    let rho = [0, 1].map(|c| (s[c] / n[c] as f64 + MERIT_DELTA * MERIT_DELTA).sqrt());
+    let f = rho[0] + rho[1];
+    let alpha = [0, 1].map(|c| (f / (n[c] as f64 * rho[c])).sqrt());
+    (rho, f, alpha)
+}
+
+/// The merit form's residuals from the raw ones: `res` holds `d = model − measured` in its
+/// R rows (`0..n_R`) and T rows on entry; they are scaled by `α_c`, and the two δ rows after
+/// them are written (`δ√n_c α_c`). With `jac` (row-major, `nf` columns, `∂d/∂θ` on entry) the
+/// exact Jacobian too: with `g_c = J_cᵀd_c`, `∇ρ̂_c = g_c/(n_c ρ̂_c)`, `∇F̂ = ∇ρ̂_R + ∇ρ̂_T`,
+/// `∇α_c = (α_c/2)(∇F̂/F̂ − ∇ρ̂_c/ρ̂_c)`, row `i` of set `c` becomes `α_c J_i + d_i ∇α_cᵀ` and
+/// the δ row of `c` is `δ√n_c ∇α_cᵀ`.
+fn merit_rows(res: &mut [f64], jac: Option<&mut [f64]>, n: [usize; 2], nf: usize) {
+    let ranges = [0..n[0], n[0]..n[0] + n[1]];
+    let mut s = [0.0; 2];
+    for c in 0..2 {
+        s[c] = res[ranges[c].clone()].iter().map(|d| d * d).sum();
+    }
+    let (rho, f, alpha) = merit_weights(s, n);
+    let sq = [0, 1].map(|c| MERIT_DELTA * (n[c] as f64).sqrt());
+    let Some(jac) = jac else {
+        for c in 0..2 {
+            res[ranges[c].clone()]
+                .iter_mut()
+                .for_each(|d| *d *= alpha[c]);
+            res[n[0] + n[1] + c] = alpha[c] * sq[c];
         }
-        p
+        return;
+    };
+    let mut g = [[0.0; 8]; 2];
+    for c in 0..2 {
+        for row in ranges[c].clone() {
+            let d = res[row];
+            for (gj, &jj) in g[c].iter_mut().zip(&jac[row * nf..(row + 1) * nf]) {
+                *gj += jj * d;
+            }
+        }
+    }
+    let drho = [0, 1].map(|c| g[c].map(|gj| gj / (n[c] as f64 * rho[c])));
+    let dalpha = [0, 1].map(|c| {
+        let mut da = [0.0; 8];
+        for (j, v) in da.iter_mut().enumerate().take(nf) {
+            *v = 0.5 * alpha[c] * ((drho[0][j] + drho[1][j]) / f - drho[c][j] / rho[c]);
+        }
+        da
+    });
+    for c in 0..2 {
+        for row in ranges[c].clone() {
+            let d = res[row];
+            res[row] = alpha[c] * d;
+            for (jj, &da) in jac[row * nf..(row + 1) * nf].iter_mut().zip(&dalpha[c]) {
+                *jj = alpha[c] * *jj + d * da;
+            }
+        }
+        let row = n[0] + n[1] + c;
+        res[row] = alpha[c] * sq[c];
+        for (jj, &da) in jac[row * nf..(row + 1) * nf].iter_mut().zip(&dalpha[c]) {
+            *jj = sq[c] * da;
+        }
     }
 }
 
@@ -849,7 +913,7 @@ impl LeastSquaresProblem for LeafProblem<'_> {
         self.free.len()
     }
     fn n_residuals(&self) -> usize {
-        self.bands.r_obs.len() + self.bands.t_obs.len()
+        self.bands.r_obs.len() + self.bands.t_obs.len() + if self.merit { 2 } else { 0 }
     }
     fn param_name(&self, i: usize) -> String {
         self.free
@@ -863,21 +927,49 @@ impl LeastSquaresProblem for LeafProblem<'_> {
         let mut t = vec![0.0; nb];
         self.bands.model(&p, &mut r, &mut t)?;
         let nr = self.bands.r_obs.len();
+        let nt = self.bands.t_obs.len();
+        let w = if self.merit { [1.0, 1.0] } else { self.w };
         for (o, &(k, y)) in res.iter_mut().zip(&self.bands.r_obs) {
-            *o = self.w[0] * (r[k] - y);
+            *o = w[0] * (r[k] - y);
         }
         for (o, &(k, y)) in res[nr..].iter_mut().zip(&self.bands.t_obs) {
-            *o = self.w[1] * (t[k] - y);
+            *o = w[1] * (t[k] - y);
+        }
+        if self.merit {
+            merit_rows(res, None, [nr, nt], 0);
         }
         Ok(())
     }
     fn jacobian(&self, x: &[f64], res: &mut [f64], jac: &mut [f64]) -> Result<(), EvalError> {
+        self.jacobian_rows(x, res, jac)?;
+        if self.merit {
+            let n = [self.bands.r_obs.len(), self.bands.t_obs.len()];
+            merit_rows(res, Some(jac), n, self.free.len());
+        }
+        Ok(())
+    }
+}
+
+impl LeafProblem<'_> {
+    /// The full parameter vector at free values `x`.
+    fn full(&self, x: &[f64]) -> [f64; 8] {
+        let mut p = self.base;
+        for (&i, &v) in self.free.iter().zip(x) {
+            p[i] = v;
+        }
+        p
+    }
+
+    /// Residual rows and their Jacobian, weighted by `w` (raw, weight 1, in merit mode).
+    /// Windows of many whole-nm bands take the full-spectrum path with derivatives
+    /// ([`prospect_d::spectrum_grad`], vectorized); others go chunk by chunk through
+    /// [`grad_chunk`] on their own bands.
+    fn jacobian_rows(&self, x: &[f64], res: &mut [f64], jac: &mut [f64]) -> Result<(), EvalError> {
         let p = self.full(x);
         let nf = self.free.len();
         let inv_n = p[IDX_N].recip();
         let b = self.bands;
-        let mut g = [[0.0; 6]; CHUNK];
-        let mut kk = [0.0; CHUNK];
+        let w = if self.merit { [1.0, 1.0] } else { self.w };
         // Band k's R residual is row r_row[k], its T residual row t_row[k] (if measured).
         let mut write =
             |row: usize, val: f64, y: f64, w: f64, dval: [f64; 2], bk: &Band, kb: f64| {
@@ -892,21 +984,66 @@ impl LeastSquaresProblem for LeafProblem<'_> {
                     *o = w * d;
                 }
             };
+        if let Some(rows) = b
+            .rows
+            .as_ref()
+            .filter(|r| r.len() >= SPECTRUM_PATH_MIN_BANDS)
+        {
+            let pp = ProspectParams::from_slice(&p)?;
+            return SPECTRUM_GRAD.with(|cell| {
+                let mut sg = cell.borrow_mut();
+                prospect_d::spectrum_grad(&pp, &mut sg)?;
+                for (k, (&j, bk)) in rows.iter().zip(&b.consts).enumerate() {
+                    if let Some((row, y)) = b.r_row[k] {
+                        write(
+                            row,
+                            sg.r[j],
+                            y,
+                            w[0],
+                            [sg.dr_dk[j], sg.dr_dm[j]],
+                            bk,
+                            sg.k[j],
+                        );
+                    }
+                    if let Some((row, y)) = b.t_row[k] {
+                        write(
+                            row,
+                            sg.t[j],
+                            y,
+                            w[1],
+                            [sg.dt_dk[j], sg.dt_dm[j]],
+                            bk,
+                            sg.k[j],
+                        );
+                    }
+                }
+                Ok(())
+            });
+        }
+        let mut g = [[0.0; 6]; CHUNK];
+        let mut kk = [0.0; CHUNK];
         for (c, (bc, tc)) in b.consts.chunks(CHUNK).zip(b.talf.chunks(CHUNK)).enumerate() {
             grad_chunk(bc, tc, &p, &mut kk, &mut g);
             for (i, bk) in bc.iter().enumerate() {
                 let k = c * CHUNK + i;
                 let gi = g[i];
                 if let Some((row, y)) = b.r_row[k] {
-                    write(row, gi[0], y, self.w[0], [gi[2], gi[4]], bk, kk[i]);
+                    write(row, gi[0], y, w[0], [gi[2], gi[4]], bk, kk[i]);
                 }
                 if let Some((row, y)) = b.t_row[k] {
-                    write(row, gi[1], y, self.w[1], [gi[3], gi[5]], bk, kk[i]);
+                    write(row, gi[1], y, w[1], [gi[3], gi[5]], bk, kk[i]);
                 }
             }
         }
         Ok(())
     }
+}
+
+thread_local! {
+    /// Buffers of the full-spectrum derivative path, one set per thread (no allocation per
+    /// Jacobian).
+    static SPECTRUM_GRAD: std::cell::RefCell<prospect_d::SpectrumGrad> =
+        std::cell::RefCell::new(prospect_d::SpectrumGrad::new());
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1186,8 +1323,7 @@ pub fn invert_leaf(
             bounds: &bounds,
             merit: opts.merit,
             settings: &settings,
-            rtol: COARSE_REWEIGHT_RTOL,
-            rmse_bands: &bands,
+            report_solve: false,
         };
         st.run(&mut x, &mut e, &mut tally)?;
         tally.coarse_solves = tally.solves;
@@ -1199,8 +1335,7 @@ pub fn invert_leaf(
         bounds: &bounds,
         merit: opts.merit,
         settings: &opts.settings,
-        rtol: REWEIGHT_RTOL,
-        rmse_bands: &bands,
+        report_solve: true,
     };
     let (report, w) = st.run(&mut x, &mut e, &mut tally)?;
     let prob = LeafProblem {
@@ -1208,6 +1343,7 @@ pub fn invert_leaf(
         free: &free,
         base: p0,
         w,
+        merit: false,
     };
     let pfull = prob.full(&x);
     let (rr, rt) = rmse(&bands, &pfull)?;
@@ -1289,23 +1425,21 @@ struct Stage<'a> {
     bounds: &'a Bounds,
     merit: Merit,
     settings: &'a LmSettings,
-    rtol: f64,
-    /// Bands on which the RMSEs that set the weights are measured (the full set also on the
-    /// coarse stage, so that its fixed point is the full problem's, up to the coarse optimum's
-    /// offset).
-    rmse_bands: &'a Bands,
+    /// End with the fixed-weight solve that gives the report's standard errors (the final
+    /// stage), or stop at the merit's optimum (the coarse stage).
+    report_solve: bool,
 }
 
 impl Stage<'_> {
-    /// Residual weights from the RMSE estimates `e` (module doc: `w² = 1/(n·RMSE)`), scaled
-    /// so that only the ratio `e_R/e_T` matters.
+    /// Residual weights from the RMSEs `e` (module doc: `w² = 1/(n·RMSE)`), scaled so that
+    /// only the ratio `e_R/e_T` matters.
     fn weights(&self, e: &[f64; 2]) -> [f64; 2] {
         if self.merit == Merit::LeastSquares {
             return [1.0, 1.0];
         }
         let g = (e[0] * e[1]).sqrt();
         let w = |n: usize, ei: f64| {
-            if n == 0 {
+            if n == 0 || !(ei > 0.0 && g > 0.0) {
                 1.0
             } else {
                 1.0 / (n as f64 * ei / g).sqrt()
@@ -1317,8 +1451,36 @@ impl Stage<'_> {
         ]
     }
 
-    /// Solve from `x` with the weights of `e`; for [`Merit::RmseSum`] re-solve with the RMSEs
-    /// of the optimum until their ratio settles (relative change < `rtol`). Updates `x`, `e`.
+    fn solve_once(
+        &self,
+        x: &mut Vec<f64>,
+        w: [f64; 2],
+        merit: bool,
+        tally: &mut Tally,
+    ) -> Result<LmReport, InversionError> {
+        let prob = LeafProblem {
+            bands: self.bands,
+            free: self.free,
+            base: self.base,
+            w,
+            merit,
+        };
+        let report = solve(&prob, x, self.bounds, self.settings)?;
+        tally.solves += 1;
+        tally.nfev += report.nfev;
+        tally.njev += report.njev;
+        tally.iterations += report.iterations;
+        tally.all_ok &= report.termination.is_success();
+        x.clone_from(&report.x);
+        Ok(report)
+    }
+
+    /// Solve from `x`. For [`Merit::RmseSum`] with R and T: one solve of the merit form (module
+    /// doc), then, on the final stage, the fixed-weight solve from its optimum with the
+    /// weights of that optimum (a stationary point of both, so it usually stops at its first
+    /// gradient test; it gives the standard errors). Otherwise one fixed-weight solve.
+    /// Updates `x` and the RMSEs `e` (measured at the optimum); returns the last report and
+    /// its weights.
     fn run(
         &self,
         x: &mut Vec<f64>,
@@ -1326,36 +1488,29 @@ impl Stage<'_> {
         tally: &mut Tally,
     ) -> Result<(LmReport, [f64; 2]), InversionError> {
         let both = !self.bands.r_obs.is_empty() && !self.bands.t_obs.is_empty();
-        let mut k = 0;
-        loop {
+        if self.merit != Merit::RmseSum || !both {
             let w = self.weights(e);
-            let prob = LeafProblem {
-                bands: self.bands,
-                free: self.free,
-                base: self.base,
-                w,
-            };
-            let report = solve(&prob, x, self.bounds, self.settings)?;
-            tally.solves += 1;
-            tally.nfev += report.nfev;
-            tally.njev += report.njev;
-            tally.iterations += report.iterations;
-            tally.all_ok &= report.termination.is_success();
-            x.clone_from(&report.x);
-            if self.merit != Merit::RmseSum || !both || !report.termination.is_success() {
-                return Ok((report, w));
-            }
-            let (rr, rt) = rmse(self.rmse_bands, &prob.full(x))?;
-            if !(rr > 0.0 && rt > 0.0) {
-                return Ok((report, w));
-            }
-            let change = ((rr / rt) / (e[0] / e[1]) - 1.0).abs();
+            let report = self.solve_once(x, w, false, tally)?;
+            let (rr, rt) = rmse(self.bands, &self.full(x))?;
             *e = [rr, rt];
-            k += 1;
-            if change < self.rtol || k > MAX_REWEIGHTS {
-                return Ok((report, w));
-            }
+            return Ok((report, w));
         }
+        let report = self.solve_once(x, [1.0, 1.0], true, tally)?;
+        let (rr, rt) = rmse(self.bands, &self.full(x))?;
+        *e = [rr, rt];
+        let w = self.weights(e);
+        if !self.report_solve || !report.termination.is_success() {
+            return Ok((report, w));
+        }
+        Ok((self.solve_once(x, w, false, tally)?, w))
+    }
+
+    fn full(&self, x: &[f64]) -> [f64; 8] {
+        let mut p = self.base;
+        for (&i, &v) in self.free.iter().zip(x) {
+            p[i] = v;
+        }
+        p
     }
 }
 

@@ -470,3 +470,133 @@ const _: () = {
     send_sync::<InvertOptions>();
     send_sync::<LeafSpectra>();
 };
+
+/// A leaf problem over `s` on `lo..=hi` nm with the convention's free set and values.
+fn problem_parts(s: &LeafSpectra, lo: f64, hi: f64) -> (Bands, Vec<usize>, [f64; 8]) {
+    let free = FreeSet::for_window(lo, hi);
+    let p0 = convention_values(&free).to_array();
+    (build_bands(s, lo, hi, 40.0).unwrap(), free.indices(), p0)
+}
+
+#[test]
+fn merit_form_residuals_square_to_the_merit_and_jacobian_matches_central_differences() {
+    // Both Jacobian paths: the full-spectrum one (2051 whole-nm bands) and the chunked one
+    // (a 100-band subset). Seeded points around the convention values, unequal R and T misfit.
+    let truth = ProspectParams {
+        n: 1.6,
+        cab: 35.0,
+        car: 8.0,
+        anth: 0.4,
+        cbrown: 0.0,
+        cw: 0.012,
+        cm: 0.006,
+        alpha_deg: 40.0,
+    };
+    let mut s = simulate(&truth, 400, 2450, 0.004, 21);
+    for v in s.transmittance.iter_mut() {
+        v.1 *= 0.95;
+    }
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut u = || {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (full, free, p0) = problem_parts(&s, 400.0, 2500.0);
+    let coarse = full.every(21);
+    let mut worst: f64 = 0.0;
+    for bands in [&full, &coarse] {
+        let prob = LeafProblem {
+            bands,
+            free: &free,
+            base: p0,
+            w: [1.0, 1.0],
+            merit: true,
+        };
+        let (m, nf) = (prob.n_residuals(), free.len());
+        for _ in 0..3 {
+            let x: Vec<f64> = free
+                .iter()
+                .map(|&i| truth.to_array()[i] * (0.8 + 0.4 * u()))
+                .collect();
+            let (mut res, mut jac) = (vec![0.0; m], vec![0.0; m * nf]);
+            prob.jacobian(&x, &mut res, &mut jac).unwrap();
+            let mut r2 = vec![0.0; m];
+            prob.residuals(&x, &mut r2).unwrap();
+            assert_eq!(res, r2, "jacobian and residuals give the same residuals");
+            // ‖r̃‖² = F̂² with F̂ = ρ̂_R + ρ̂_T from the unweighted RMSEs.
+            let (rr, rt) = rmse(bands, &prob.full(&x)).unwrap();
+            let d2 = MERIT_DELTA * MERIT_DELTA;
+            let fhat = (rr * rr + d2).sqrt() + (rt * rt + d2).sqrt();
+            let ss: f64 = res.iter().map(|v| v * v).sum();
+            assert!(
+                (ss - fhat * fhat).abs() <= 1e-12 * fhat * fhat,
+                "{ss} vs {}",
+                fhat * fhat
+            );
+            for j in 0..nf {
+                let h = 1e-6 * x[j].abs().max(1e-3);
+                let (mut xp, mut xm) = (x.clone(), x.clone());
+                xp[j] += h;
+                xm[j] -= h;
+                let (mut rp, mut rm) = (vec![0.0; m], vec![0.0; m]);
+                prob.residuals(&xp, &mut rp).unwrap();
+                prob.residuals(&xm, &mut rm).unwrap();
+                let scale = (0..m).map(|i| jac[i * nf + j].abs()).fold(0.0f64, f64::max);
+                for i in 0..m {
+                    let fd = (rp[i] - rm[i]) / (2.0 * h);
+                    worst = worst.max((jac[i * nf + j] - fd).abs() / scale);
+                }
+            }
+        }
+    }
+    println!("merit-form Jacobian vs central differences: worst {worst:e} (of the column max)");
+    assert!(
+        worst < 1e-6,
+        "merit-form Jacobian vs central differences: worst {worst:e}"
+    );
+}
+
+#[test]
+fn full_spectrum_jacobian_path_matches_chunked_path() {
+    // The same 2051 whole-nm bands, once through `spectrum_grad` (≥ 700 bands of the table),
+    // once chunk by chunk (the bands given at +0 nm offsets but without table rows).
+    let truth = ProspectParams::default();
+    let s = simulate(&truth, 400, 2450, 0.002, 5);
+    let (full, free, p0) = problem_parts(&s, 400.0, 2500.0);
+    assert!(full
+        .rows
+        .as_ref()
+        .is_some_and(|r| r.len() >= SPECTRUM_PATH_MIN_BANDS));
+    let mut chunked = full.every(1);
+    chunked.rows = None;
+    let x: Vec<f64> = free.iter().map(|&i| truth.to_array()[i]).collect();
+    let mut worst: f64 = 0.0;
+    for merit in [false, true] {
+        let mk = |bands| LeafProblem {
+            bands,
+            free: &free,
+            base: p0,
+            w: [0.7, 1.3],
+            merit,
+        };
+        let (a, b) = (mk(&full), mk(&chunked));
+        let (m, nf) = (a.n_residuals(), free.len());
+        let (mut ra, mut ja, mut rb, mut jb) = (
+            vec![0.0; m],
+            vec![0.0; m * nf],
+            vec![0.0; m],
+            vec![0.0; m * nf],
+        );
+        a.jacobian(&x, &mut ra, &mut ja).unwrap();
+        b.jacobian(&x, &mut rb, &mut jb).unwrap();
+        for (p, q) in ra.iter().zip(&rb).chain(ja.iter().zip(&jb)) {
+            worst = worst.max((p - q).abs() / q.abs().max(1e-3));
+        }
+    }
+    assert!(
+        worst < 1e-11,
+        "full-spectrum vs chunked Jacobian: worst {worst:e}"
+    );
+}

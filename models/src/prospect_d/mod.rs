@@ -92,9 +92,12 @@
 //! (1969), *J. Opt. Soc. Am.* 59(10):1376–1379. Stokes G. G. (1862), *Proc. R. Soc. Lond.*
 //! 11:545–556. Abramowitz & Stegun (1964), ch. 5 (E_n) and Table 25.4 (Gauss–Legendre).
 
+mod grad;
 mod table;
 #[cfg(test)]
 mod tests;
+
+pub use grad::{spectrum_grad, SpectrumGrad};
 
 use crate::model::{
     check_ranges, check_shapes, Capabilities, Geometry, Input, Model, ModelError, OutputSpec,

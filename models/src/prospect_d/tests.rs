@@ -1032,3 +1032,143 @@ fn tav_table_matches_integral_definition_to_an_ulp() {
         assert!((a.0 - b.0).abs() < 2e-16 && (a.1 - b.1).abs() < 2e-16);
     }
 }
+
+// ----------------------------------------------------------------------------------------------
+// The full-spectrum path with derivatives (`spectrum_grad`).
+// ----------------------------------------------------------------------------------------------
+
+/// Parameter sets covering the regimes of the chain: defaults, zero absorption (K = 0 in
+/// every band), tiny absorption (the series pile), strong absorption (K ≥ 1/4 for τ), the
+/// range ends, α ≠ 40°, and seeded random points.
+fn grad_sets(seed: u64) -> Vec<[f64; 8]> {
+    let mut g = Lcg(seed);
+    let mut sets = vec![
+        ProspectParams::default().to_array(),
+        with_contents(2.2, ZERO_CONTENTS, 40.0),
+        [2.4, 1e-9, 0.0, 0.0, 0.0, 0.0, 0.0, 40.0],
+        [1.2, 5.0, 1.0, 0.0, 0.0, 0.002, 0.001, 40.0],
+        [4.0, 200.0, 50.0, 50.0, 5.0, 0.1, 0.1, 40.0],
+        [1.0, 40.0, 10.0, 0.1, 0.0, 0.01, 0.01, 40.0],
+        [1.5, 40.0, 10.0, 0.0, 0.0, 0.012, 0.009, 90.0],
+        [1.8, 60.0, 12.0, 1.0, 0.3, 0.015, 0.006, 23.0],
+    ];
+    for _ in 0..4 {
+        sets.push(g.params(0.02, (1.0, 90.0)));
+    }
+    sets
+}
+
+fn grad_of(p: &[f64; 8]) -> SpectrumGrad {
+    let mut sg = SpectrumGrad::new();
+    spectrum_grad(&ProspectParams::from_slice(p).unwrap(), &mut sg).unwrap();
+    sg
+}
+
+#[test]
+fn spectrum_grad_values_equal_spectrum_bit_for_bit() {
+    for p in grad_sets(0x5eed_0101) {
+        let sg = grad_of(&p);
+        let (r, t) = spectrum_of(&p);
+        for j in 0..N_BANDS {
+            assert_eq!((sg.r[j], sg.t[j]), (r[j], t[j]), "band {j}, p = {p:?}");
+        }
+        let inv_n = p[0].recip();
+        let b = wavelengths();
+        for (j, &w) in b.iter().enumerate().step_by(97) {
+            let k = absorption(
+                &band(w).unwrap(),
+                inv_n,
+                [p[1], p[2], p[3], p[4], p[5], p[6]],
+            );
+            assert_eq!(sg.k[j], k, "K at band {j}");
+        }
+    }
+}
+
+#[test]
+fn spectrum_grad_matches_dual_pass_every_band() {
+    // Exact reference: one forward-mode pass per parameter through `leaf_rt` (libm ln/exp,
+    // the E_n of `layer_transmission`), every band.
+    let mut worst: f64 = 0.0;
+    let consts: Vec<Band> = wavelengths().iter().map(|&w| band(w).unwrap()).collect();
+    for p in grad_sets(0x5eed_0102) {
+        let sg = grad_of(&p);
+        for (i, spec) in PARAMS.iter().enumerate().take(7) {
+            let pd: Vec<Dual> = p
+                .iter()
+                .enumerate()
+                .map(|(l, &v)| if l == i { Dual::var(v) } else { Dual::cst(v) })
+                .collect();
+            for (j, b) in consts.iter().enumerate() {
+                let (rd, td) = leaf_rt(b, &pd);
+                let (dr, dt) = sg.d_param(j, i).unwrap();
+                for (a, e) in [(dr, rd.eps), (dt, td.eps)] {
+                    assert!(
+                        a.is_finite(),
+                        "non-finite ∂/∂{} at band {j}, p = {p:?}",
+                        spec.name
+                    );
+                    // Relative to the larger of |e| and the scale of that parameter's
+                    // derivatives (1/range), so zero derivatives do not divide by zero.
+                    let scale = e.abs().max(1e-6 / (spec.max - spec.min));
+                    worst = worst.max((a - e).abs() / scale);
+                }
+            }
+        }
+    }
+    assert!(
+        worst < 1e-10,
+        "spectrum_grad vs dual pass: worst relative deviation {worst:e}"
+    );
+}
+
+#[test]
+fn spectrum_grad_matches_central_differences() {
+    // Central differences of `spectrum` itself, step h = 1e-6 of each range, at points kept
+    // 2 % inside the ranges; every 5th band. Error of the difference ~h²f''' + ε/h ≈ 1e-9.
+    let mut worst: f64 = 0.0;
+    for p in grad_sets(0x5eed_0103).into_iter().skip(8) {
+        let sg = grad_of(&p);
+        for i in 0..7 {
+            let h = 1e-6 * (PARAMS[i].max - PARAMS[i].min);
+            let (mut pp, mut pm) = (p, p);
+            pp[i] += h;
+            pm[i] -= h;
+            let ((rp, tp), (rm, tm)) = (spectrum_of(&pp), spectrum_of(&pm));
+            for j in (0..N_BANDS).step_by(5) {
+                let (dr, dt) = sg.d_param(j, i).unwrap();
+                let fr = (rp[j] - rm[j]) / (2.0 * h);
+                let ft = (tp[j] - tm[j]) / (2.0 * h);
+                let scale = 1.0 / (PARAMS[i].max - PARAMS[i].min);
+                worst = worst
+                    .max((dr - fr).abs() / scale)
+                    .max((dt - ft).abs() / scale);
+            }
+        }
+    }
+    assert!(
+        worst < 1e-6,
+        "spectrum_grad vs central differences: worst {worst:e}"
+    );
+}
+
+#[test]
+fn spectrum_grad_rejects_bad_buffers_and_params() {
+    let mut sg = SpectrumGrad::new();
+    sg.dt_dm.pop();
+    assert!(matches!(
+        spectrum_grad(&ProspectParams::default(), &mut sg),
+        Err(ModelError::Shape(_))
+    ));
+    let mut sg = SpectrumGrad::new();
+    let bad = ProspectParams {
+        cw: 10.0,
+        ..ProspectParams::default()
+    };
+    assert!(matches!(
+        spectrum_grad(&bad, &mut sg),
+        Err(ModelError::Parameter { .. })
+    ));
+    assert_eq!(sg.d_param(0, 7), None);
+    assert_eq!(sg.d_param(N_BANDS, 0), None);
+}
