@@ -2,7 +2,7 @@
 
 use super::error::McmcError;
 use super::moves::MoveSet;
-use super::rng::{StreamRng, TAG_STEP, TAG_WALKER};
+use super::rng::{KeyPrefix, StreamRng, TAG_STEP, TAG_WALKER};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -143,8 +143,9 @@ where
         let pos: &[f64] = w.pos;
         let (lp, ll): (&[f64], &[f64]) = (w.lp, w.ll);
         let comp: &[usize] = complement;
+        let walker_key = KeyPrefix::new(&[TAG_WALKER, key[0], key[1], key[2]]);
         let work = |(&i, q): (&usize, &mut [f64])| -> WalkerResult {
-            let mut rng = StreamRng::new(&[TAG_WALKER, key[0], key[1], key[2], i as u64]);
+            let mut rng = walker_key.stream(&[i as u64]);
             let x = &pos[i * d..(i + 1) * d];
             let f = mv.propose(x, pos, comp, &mut rng, q);
             let ln_u = rng.uniform().ln();

@@ -214,6 +214,11 @@ impl Chain {
         self.positions.extend_from_slice(positions);
         self.log_probs.extend_from_slice(log_probs);
     }
+    /// Room for `n_steps` more stored steps (one allocation instead of repeated doubling).
+    pub(crate) fn reserve_steps(&mut self, n_steps: usize) {
+        self.positions.reserve(n_steps * self.n_walkers * self.dim);
+        self.log_probs.reserve(n_steps * self.n_walkers);
+    }
     pub(crate) fn truncate_steps(&mut self, n_steps: usize) {
         self.positions.truncate(n_steps * self.n_walkers * self.dim);
         self.log_probs.truncate(n_steps * self.n_walkers);
@@ -647,11 +652,25 @@ impl<D: LogDensity> EnsembleSampler<D> {
         })
     }
 
+    /// Reserve chain storage for a run to `total_steps` (at most 2²⁸ values ahead, so a huge
+    /// step count asked for does not allocate everything up front).
+    fn reserve_for(&mut self, total_steps: u64) {
+        if !self.config.store_chain {
+            return;
+        }
+        let every = self.config.store_every.max(1);
+        let rows = (total_steps / every).saturating_sub(self.state.step / every);
+        let per_row = (self.state.n_walkers * (self.state.dim + 1)).max(1) as u64;
+        let rows = rows.min((1u64 << 28) / per_row) as usize;
+        self.chain.reserve_steps(rows);
+    }
+
     /// Make `n_steps` more steps.
     ///
     /// # Errors
     /// As [`EnsembleSampler::step`].
     pub fn run(&mut self, n_steps: u64) -> Result<(), McmcError> {
+        self.reserve_for(self.state.step.saturating_add(n_steps));
         for _ in 0..n_steps {
             self.step()?;
         }
@@ -663,6 +682,7 @@ impl<D: LogDensity> EnsembleSampler<D> {
     /// # Errors
     /// As [`EnsembleSampler::step`].
     pub fn run_to(&mut self, total_steps: u64) -> Result<(), McmcError> {
+        self.reserve_for(total_steps);
         while self.state.step < total_steps {
             self.step()?;
         }
@@ -679,6 +699,7 @@ impl<D: LogDensity> EnsembleSampler<D> {
     where
         F: FnMut(&StepInfo, &Self) -> ControlFlow<()>,
     {
+        self.reserve_for(total_steps);
         let mut made = 0;
         while self.state.step < total_steps {
             let info = self.step()?;

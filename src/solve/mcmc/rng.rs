@@ -28,6 +28,33 @@ pub(crate) fn splitmix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// The hashed leading part of a key: streams that share it (every walker of one sweep) hash it
+/// once. `KeyPrefix::new(a).stream(b)` is exactly `StreamRng::new(a ++ b)`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct KeyPrefix(u64);
+
+impl KeyPrefix {
+    /// The prefix `key`.
+    #[inline]
+    pub(crate) fn new(key: &[u64]) -> Self {
+        let mut h: u64 = 0x6A09_E667_F3BC_C908;
+        for &k in key {
+            h = splitmix64(h ^ splitmix64(k));
+        }
+        Self(h)
+    }
+
+    /// The stream of this prefix followed by `rest`.
+    #[inline]
+    pub(crate) fn stream(self, rest: &[u64]) -> StreamRng {
+        let mut h = self.0;
+        for &k in rest {
+            h = splitmix64(h ^ splitmix64(k));
+        }
+        StreamRng::from_hash(h)
+    }
+}
+
 /// xoshiro256++ generator for one key.
 #[derive(Clone, Debug)]
 pub(crate) struct StreamRng {
@@ -40,10 +67,12 @@ impl StreamRng {
     /// The stream for `key` (order matters: `[a, b]` and `[b, a]` are different streams).
     #[inline]
     pub(crate) fn new(key: &[u64]) -> Self {
-        let mut h: u64 = 0x6A09_E667_F3BC_C908;
-        for &k in key {
-            h = splitmix64(h ^ splitmix64(k));
-        }
+        KeyPrefix::new(key).stream(&[])
+    }
+
+    /// The generator for a key whose hash `h` is complete.
+    #[inline]
+    fn from_hash(h: u64) -> Self {
         let mut s = [0u64; 4];
         for (i, si) in s.iter_mut().enumerate() {
             *si = splitmix64(h.wrapping_add((i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)));
@@ -110,6 +139,18 @@ impl StreamRng {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn mcmc_key_prefix_stream_equals_full_key_stream() {
+        for split in 0..=5 {
+            let key = [11u64, 0, u64::MAX, 7, 123_456_789];
+            let mut a = StreamRng::new(&key);
+            let mut b = KeyPrefix::new(&key[..split]).stream(&key[split..]);
+            for _ in 0..16 {
+                assert_eq!(a.next_u64(), b.next_u64(), "split {split}");
+            }
+        }
+    }
+
     use super::*;
 
     #[test]

@@ -30,15 +30,22 @@ impl LogDensity for Gaussian {
         self.mean.len()
     }
     fn log_density(&self, x: &[f64]) -> f64 {
+        // −½ δᵀPδ with δ = x − μ formed once (on the stack up to 32 dimensions).
         let d = self.mean.len();
+        let mut small = [0.0; 32];
+        let mut big = Vec::new();
+        let dx: &mut [f64] = if d <= small.len() {
+            &mut small[..d]
+        } else {
+            big.resize(d, 0.0);
+            &mut big
+        };
+        for ((o, xi), mi) in dx.iter_mut().zip(x).zip(&self.mean) {
+            *o = xi - mi;
+        }
         let mut q = 0.0;
-        for i in 0..d {
-            let di = x[i] - self.mean[i];
-            let row = &self.prec[i * d..(i + 1) * d];
-            let mut s = 0.0;
-            for j in 0..d {
-                s += row[j] * (x[j] - self.mean[j]);
-            }
+        for (row, di) in self.prec.chunks_exact(d).zip(dx.iter()) {
+            let s: f64 = row.iter().zip(dx.iter()).map(|(p, v)| p * v).sum();
             q += di * s;
         }
         -0.5 * q
