@@ -405,21 +405,8 @@ fn parse_moves(spec: Option<&Bound<'_, PyAny>>) -> PyResult<MoveSet> {
             value_err("moves: a name or a list of (name, weight): stretch, de, snooker")
         })?
     };
-    let mut entries = Vec::new();
-    for (name, w) in list {
-        let m = match name.as_str() {
-            "stretch" => Move::stretch(),
-            "de" | "differential_evolution" => Move::differential_evolution(),
-            "snooker" => Move::snooker(),
-            other => {
-                return Err(value_err(format!(
-                    "moves: unknown `{other}` (stretch, de, snooker)"
-                )))
-            }
-        };
-        entries.push((m, w));
-    }
-    MoveSet::new(entries).map_err(|e| value_err(e.to_string()))
+    let joined: Vec<String> = list.iter().map(|(n, w)| format!("{n}:{w:?}")).collect();
+    MoveSet::parse(&joined.join(",")).map_err(|e| value_err(e.to_string()))
 }
 
 fn parse_parallel(s: &str) -> PyResult<Parallelism> {

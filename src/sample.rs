@@ -26,7 +26,9 @@ use crate::fit::{problem, FitError, FitSpec};
 use crate::problem::{Objective, ObjectiveError, Observation, Prior};
 use crate::solve::lm::{BoundState, LmSettings};
 use crate::solve::mcmc::diagnostics::{autocorr_time, quantile, summarize, RHAT_LIMIT};
-use crate::solve::mcmc::{Draws, EnsembleConfig, EnsembleSampler, EnsembleState, McmcError};
+use crate::solve::mcmc::{
+    Draws, EnsembleConfig, EnsembleSampler, EnsembleState, McmcError, MoveSet,
+};
 use cuticle_models::model::Model;
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -64,6 +66,8 @@ pub struct SampleSpec {
     pub resume: bool,
     /// Draw a progress bar on standard error.
     pub progress: bool,
+    /// Ensemble moves (default [`MoveSet::de_snooker`]).
+    pub moves: MoveSet,
 }
 
 impl Default for SampleSpec {
@@ -79,6 +83,7 @@ impl Default for SampleSpec {
             chain_dir: None,
             resume: false,
             progress: false,
+            moves: MoveSet::de_snooker(),
         }
     }
 }
@@ -471,7 +476,9 @@ pub fn sample(
     let stderr: Vec<Option<f64>> = mode.report.params.iter().map(|p| p.stderr).collect();
     let (lo, hi) = (obj.lower().to_vec(), obj.upper().to_vec());
 
-    let config = EnsembleConfig::default().with_store_chain(false);
+    let config = EnsembleConfig::default()
+        .with_store_chain(false)
+        .with_moves(spec.moves.clone());
     let (mut sampler, mut pos_all, mut lp_all, mut files) = match (&spec.chain_dir, spec.resume) {
         (Some(dir), true) => {
             let (state, pos, lp) = resume_prefix(dir, &names)?;

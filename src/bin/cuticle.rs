@@ -161,6 +161,9 @@ enum Cmd {
         /// Stop rule: chain length in units of τ (0: always run --steps).
         #[arg(long, default_value_t = 50.0)]
         tau_factor: f64,
+        /// Ensemble moves NAME[:WEIGHT],… of stretch, de, snooker.
+        #[arg(long, default_value = "de:0.8,snooker:0.2")]
+        moves: String,
         /// Burn-in steps (default 2τ, at least 10 % of the run).
         #[arg(long)]
         burn: Option<u64>,
@@ -903,6 +906,7 @@ fn run(cli: Cli) -> Result<()> {
             walkers,
             steps,
             tau_factor,
+            moves,
             burn,
             seed,
             chains,
@@ -953,6 +957,8 @@ fn run(cli: Cli) -> Result<()> {
                 chain_dir: chains,
                 resume,
                 progress: !quiet && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+                moves: cuticle::solve::mcmc::MoveSet::parse(&moves)
+                    .map_err(|e| anyhow::anyhow!("--moves {moves}: {e}"))?,
             };
             if tempering {
                 let spec = cuticle::sample::SampleSpec {
