@@ -211,7 +211,9 @@ impl<O: AcquireObserver> LiveFit<O> {
             Err(err) => e.error = Some(format!("reduction: {err}")),
             Ok((ds, _)) => {
                 e.rows = ds.len();
-                let fit = observations_for(&ds, self.model.as_ref(), &self.channels)
+                let fit = ds
+                    .check_model_geometry(self.model.as_ref())
+                    .and_then(|()| observations_for(&ds, self.model.as_ref(), &self.channels))
                     .map_err(|err| err.to_string())
                     .and_then(|obs| {
                         e.n_obs = obs.len();

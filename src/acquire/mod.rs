@@ -153,7 +153,7 @@ pub use frame::{Frame, FrameError};
 pub use live::{geometry_boundaries, LiveEstimate, LiveFit, FIT_LIVE_JSON};
 pub use plan::{load_plan, parse_plan, plan_estimate, PlanError, PlanEstimate, ScanMode, ScanPlan};
 pub use run::{
-    run_acquisition, verify_run, AcquireObserver, AcquireSummary, AcquisitionError, AutoObserver,
-    ConsoleObserver, Devices, Progress,
+    progress_line, run_acquisition, verify_run, AcquireObserver, AcquireSummary, AcquisitionError,
+    AutoObserver, ConsoleObserver, Devices, Progress, ProgressBar,
 };
 pub use sim::SimConfig;

@@ -219,37 +219,152 @@ impl AcquireObserver for AutoObserver {
 }
 
 /// Progress on stderr; with `interactive`, each operator step waits for Enter (`q` stops).
+///
+/// The progress bar ([`progress_line`]: frames done, percentage, rate, time left; redrawn at
+/// most once a second) is drawn only when [`ConsoleObserver::progress`] is set, which
+/// [`ConsoleObserver::new`] does only when stderr is a terminal: a log file or a pipe gets
+/// the operator steps and notices (resume, reconnects, live-fit estimates), not carriage-return
+/// noise. Writes to a closed stderr are ignored (they never stop a run).
 #[derive(Debug)]
 pub struct ConsoleObserver {
     /// Ask on stdin at operator steps.
     pub interactive: bool,
+    /// Draw the progress bar (default: stderr is a terminal; the CLI's `--quiet` clears it).
+    pub progress: bool,
     last: Option<Instant>,
+    /// A bar line is on screen without its newline.
+    bar_open: bool,
 }
 
 impl ConsoleObserver {
-    /// A console observer.
+    /// A console observer; the progress bar is on when stderr is a terminal.
     pub fn new(interactive: bool) -> Self {
         Self {
             interactive,
+            progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
             last: None,
+            bar_open: false,
+        }
+    }
+
+    /// Write to stderr, ignoring errors (a closed terminal or pipe must not stop a run).
+    fn say(&mut self, text: &str) {
+        let mut e = std::io::stderr().lock();
+        let _ = e.write_all(text.as_bytes());
+        let _ = e.flush();
+    }
+
+    /// End an open bar line so that the next message starts on its own line.
+    fn close_bar(&mut self) {
+        if self.bar_open {
+            self.bar_open = false;
+            self.say("\n");
         }
     }
 }
 
 fn hms(s: f64) -> String {
+    if !s.is_finite() {
+        return "?".into();
+    }
     let s = s.max(0.0) as u64;
     format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
 }
 
+/// The progress bar of [`ConsoleObserver`]: `[####      ] done/total frames (pct %), rate
+/// frames/s, H:MM:SS left` (30 cells; no newline).
+pub fn progress_line(p: &Progress<'_>) -> String {
+    bar_text(p.done, p.total, p.rate_fps, p.eta_s)
+}
+
+/// `[####      ] done/total frames (pct %), rate frames/s, H:MM:SS left` (30 cells).
+fn bar_text(done: u64, total: u64, rate_fps: f64, eta_s: f64) -> String {
+    let frac = (done as f64 / total.max(1) as f64).clamp(0.0, 1.0);
+    format!(
+        "[{:<30}] {done}/{total} frames ({:.1} %), {rate_fps:.1} frames/s, {} left",
+        "#".repeat((frac * 30.0) as usize),
+        100.0 * frac,
+        hms(eta_s)
+    )
+}
+
+/// A progress bar on stderr for work counted in frames (`cuticle reduce`), safe to update
+/// from several threads; redrawn at most 4 times a second, and only when enabled (the CLI
+/// enables it when stderr is a terminal and `--quiet` is not given). Rate and time left are
+/// measured from its creation.
+#[derive(Debug)]
+pub struct ProgressBar {
+    label: &'static str,
+    enabled: bool,
+    start: Instant,
+    /// Last redraw, and whether the final line was drawn.
+    state: std::sync::Mutex<(Option<Instant>, bool)>,
+}
+
+impl ProgressBar {
+    /// A bar titled `label` that draws only if `enabled`.
+    pub fn new(label: &'static str, enabled: bool) -> Self {
+        ProgressBar {
+            label,
+            enabled,
+            start: Instant::now(),
+            state: std::sync::Mutex::new((None, false)),
+        }
+    }
+
+    /// The line for `done` of `total` frames after `elapsed_s` seconds (no newline).
+    pub fn line(&self, done: usize, total: usize, elapsed_s: f64) -> String {
+        let rate = if elapsed_s > 0.0 {
+            done as f64 / elapsed_s
+        } else {
+            0.0
+        };
+        let eta = if rate > 0.0 {
+            total.saturating_sub(done) as f64 / rate
+        } else {
+            f64::INFINITY
+        };
+        format!(
+            "{} {}",
+            self.label,
+            bar_text(done as u64, total as u64, rate, eta)
+        )
+    }
+
+    /// Report progress; draws when enabled and due (always at `done == total`, once).
+    pub fn update(&self, done: usize, total: usize) {
+        if !self.enabled {
+            return;
+        }
+        let Ok(mut st) = self.state.lock() else {
+            return;
+        };
+        let now = Instant::now();
+        let last = done >= total;
+        let due =
+            st.0.is_none_or(|t| now - t >= std::time::Duration::from_millis(250));
+        if st.1 || !(due || last) {
+            return;
+        }
+        st.0 = Some(now);
+        st.1 = last;
+        let mut e = std::io::stderr().lock();
+        let line = self.line(done, total, (now - self.start).as_secs_f64());
+        let _ = write!(e, "\r{line}   {}", if last { "\n" } else { "" });
+        let _ = e.flush();
+    }
+}
+
 impl AcquireObserver for ConsoleObserver {
     fn manual(&mut self, step: &ManualStep, resuming: bool) -> Result<(), String> {
+        self.close_bar();
         let pre = if resuming {
             "resume: check that you "
         } else {
             ""
         };
         if self.interactive {
-            eprint!("{pre}{step} — then press Enter (q to stop): ");
+            self.say(&format!("{pre}{step} — then press Enter (q to stop): "));
             let mut s = String::new();
             std::io::stdin()
                 .read_line(&mut s)
@@ -258,11 +373,14 @@ impl AcquireObserver for ConsoleObserver {
                 return Err("stopped by the operator".into());
             }
         } else {
-            eprintln!("operator step: {pre}{step}");
+            self.say(&format!("operator step: {pre}{step}\n"));
         }
         Ok(())
     }
     fn frame_done(&mut self, p: &Progress<'_>) -> ControlFlow<()> {
+        if !self.progress {
+            return ControlFlow::Continue(());
+        }
         let now = Instant::now();
         if p.done == p.total
             || self
@@ -270,23 +388,18 @@ impl AcquireObserver for ConsoleObserver {
                 .is_none_or(|t| now - t >= std::time::Duration::from_secs(1))
         {
             self.last = Some(now);
-            let pct = 100.0 * p.done as f64 / p.total.max(1) as f64;
-            eprint!(
-                "\r[{:<30}] {}/{} frames ({pct:.1} %), {:.1} frames/s, {} left   ",
-                "#".repeat((pct / 100.0 * 30.0) as usize),
-                p.done,
-                p.total,
-                p.rate_fps,
-                hms(p.eta_s)
-            );
+            let line = format!("\r{}   ", progress_line(p));
+            self.say(&line);
+            self.bar_open = true;
             if p.done == p.total {
-                eprintln!();
+                self.close_bar();
             }
         }
         ControlFlow::Continue(())
     }
     fn notice(&mut self, message: &str) {
-        eprintln!("\n{message}");
+        self.close_bar();
+        self.say(&format!("{message}\n"));
     }
 }
 

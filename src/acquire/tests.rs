@@ -1165,3 +1165,107 @@ fn acquire_live_fit_survives_sigkill_and_resume() {
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }
+
+// ------------------------------------------------------------------ progress bars
+
+#[test]
+fn progress_bar_shows_frames_rate_and_time_left() {
+    use super::run::{progress_line, Progress, ProgressBar};
+    let f = super::plan::FrameSpec {
+        index: 9,
+        kind: Target::Leaf,
+        theta_i_deg: 30.0,
+        theta_r_deg: 30.0,
+        phi_deg: 180.0,
+        wavelength_nm: 550.0,
+        alpha_deg: 0.0,
+        gain: 256.0,
+        exposure_s: 0.2,
+    };
+    let p = Progress {
+        frame: &f,
+        done: 10,
+        total: 40,
+        written: 10,
+        elapsed_s: 5.0,
+        rate_fps: 2.0,
+        eta_s: 3725.0,
+        saturated_px: 0,
+    };
+    assert_eq!(
+        progress_line(&p),
+        format!(
+            "[{:<30}] 10/40 frames (25.0 %), 2.0 frames/s, 1:02:05 left",
+            "#".repeat(7)
+        )
+    );
+    // Done: a full bar; an unknown time left reads `?`, never a bogus number.
+    let full = Progress {
+        done: 40,
+        eta_s: 0.0,
+        ..p
+    };
+    assert!(
+        progress_line(&full).starts_with(&format!("[{}] 40/40 frames (100.0 %)", "#".repeat(30)))
+    );
+    let unknown = Progress {
+        eta_s: f64::INFINITY,
+        ..p
+    };
+    assert!(
+        progress_line(&unknown).ends_with(", ? left"),
+        "{}",
+        progress_line(&unknown)
+    );
+    // The reduction's bar measures its own rate: 300 of 1200 frames in 10 s → 30 frames/s,
+    // 30 s left.
+    let b = ProgressBar::new("reducing", false);
+    assert_eq!(
+        b.line(300, 1200, 10.0),
+        format!(
+            "reducing [{:<30}] 300/1200 frames (25.0 %), 30.0 frames/s, 0:00:30 left",
+            "#".repeat(7)
+        )
+    );
+    assert!(b.line(0, 1200, 0.0).ends_with("0.0 frames/s, ? left"));
+    // A disabled bar draws nothing and never fails (called from reduction threads).
+    b.update(5, 10);
+    b.update(10, 10);
+}
+
+#[test]
+fn reduce_progress_counts_every_frame_once() {
+    use crate::reduce::{reduce_run_with_progress, ReduceOptions};
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let plan = mini_mirror();
+    let out = tmp("reduce-progress");
+    full_run(&plan, &out);
+    let (calls, max, total) = (
+        AtomicUsize::new(0),
+        AtomicUsize::new(0),
+        AtomicUsize::new(0),
+    );
+    let tick = |d: usize, t: usize| {
+        calls.fetch_add(1, Ordering::Relaxed);
+        max.fetch_max(d, Ordering::Relaxed);
+        total.store(t, Ordering::Relaxed);
+    };
+    let ds = out.join("ds");
+    reduce_run_with_progress(
+        &out,
+        &ds,
+        &ReduceOptions::default(),
+        &crate::data::Csv,
+        Some(&tick),
+    )
+    .unwrap();
+    let n = plan.total_frames() as usize;
+    assert_eq!(total.load(Ordering::Relaxed), n);
+    assert_eq!(
+        max.load(Ordering::Relaxed),
+        n,
+        "the last call reports every frame read"
+    );
+    assert_eq!(calls.load(Ordering::Relaxed), n, "one call per frame");
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -11,6 +11,42 @@ use cuticle::table::NumTable;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+// Every `print!`/`println!`/`eprint!`/`eprintln!` of this file goes through [`emit`] (these
+// shadow the std macros): a reader that closed early (`cuticle reduce RUN --out DS | head -1`)
+// is not an error and never a panic. Output to the closed stream is dropped; the command
+// still finishes its work (an acquisition is not abandoned because its log reader went away)
+// and exits with its usual status.
+macro_rules! print {
+    ($($a:tt)*) => { $crate::emit(false, format_args!($($a)*)) };
+}
+macro_rules! println {
+    () => { $crate::emit(false, format_args!("\n")) };
+    ($($a:tt)*) => { $crate::emit(false, format_args!("{}\n", format_args!($($a)*))) };
+}
+macro_rules! eprint {
+    ($($a:tt)*) => { $crate::emit(true, format_args!($($a)*)) };
+}
+macro_rules! eprintln {
+    () => { $crate::emit(true, format_args!("\n")) };
+    ($($a:tt)*) => { $crate::emit(true, format_args!("{}\n", format_args!($($a)*))) };
+}
+
+/// Write to stdout (or stderr) ignoring a closed reader; any other write error ends the
+/// process with status 2 and a one-line message on stderr.
+fn emit(to_stderr: bool, args: std::fmt::Arguments<'_>) {
+    let res = if to_stderr {
+        std::io::stderr().lock().write_fmt(args)
+    } else {
+        std::io::stdout().lock().write_fmt(args)
+    };
+    if let Err(e) = res {
+        if e.kind() != std::io::ErrorKind::BrokenPipe && !to_stderr {
+            let _ = writeln!(std::io::stderr(), "error: cannot write to stdout: {e}");
+            std::process::exit(2);
+        }
+    }
+}
+
 #[derive(Parser)]
 #[command(
     name = "cuticle",
@@ -86,6 +122,9 @@ enum Cmd {
         /// With --fit: vary these parameters per band (comma separated).
         #[arg(long = "per-band", value_delimiter = ',', requires = "fit")]
         per_band: Vec<String>,
+        /// No progress bar (it is drawn only when stderr is a terminal).
+        #[arg(long)]
+        quiet: bool,
     },
     /// Reduce a RUN folder (frames + calibration) to a dataset: radiance (T26), ROI means with
     /// σ, Stokes (T8–T9), BRF against the white reference (T5, T10), DHRF (T6).
@@ -105,6 +144,9 @@ enum Cmd {
         /// Leave out geometries with saturated pixels instead of stopping.
         #[arg(long)]
         skip_saturated: bool,
+        /// No progress bar (it is drawn only when stderr is a terminal).
+        #[arg(long)]
+        quiet: bool,
     },
     /// Stability of the unpolarized part (T28): mean, RMSD and CV per band at one θi, like thesis
     /// Table 5.
@@ -703,6 +745,7 @@ fn run(cli: Cli) -> Result<()> {
             fix,
             free,
             per_band,
+            quiet,
         } => {
             let mut p = cuticle::acquire::load_plan(&plan)?;
             if let Some(b) = bands {
@@ -729,6 +772,7 @@ fn run(cli: Cli) -> Result<()> {
             })?;
             let mut devices = cuticle::acquire::Devices::from_spec(&p, &device)?;
             let mut obs = cuticle::acquire::ConsoleObserver::new(!device.starts_with("sim"));
+            obs.progress &= !quiet;
             let s = match fit.as_deref() {
                 None => cuticle::acquire::run_acquisition(&p, &mut devices, &out, &mut obs)?,
                 Some(id) => {
@@ -780,6 +824,7 @@ fn run(cli: Cli) -> Result<()> {
             no_dhrf,
             skip_saturated,
             format,
+            quiet,
         } => {
             let opts = cuticle::reduce::ReduceOptions {
                 dhrf: !no_dhrf,
@@ -794,7 +839,10 @@ fn run(cli: Cli) -> Result<()> {
                 DataFormat::Csv => &cuticle::data::Csv,
                 DataFormat::Parquet => &cuticle::data::Parquet,
             };
-            let s = cuticle::reduce::reduce_run_to(&raw, &out, &opts, fmt)?;
+            let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
+            let bar = cuticle::acquire::ProgressBar::new("reducing", tty && !quiet);
+            let tick = |done: usize, total: usize| bar.update(done, total);
+            let s = cuticle::reduce::reduce_run_with_progress(&raw, &out, &opts, fmt, Some(&tick))?;
             println!("{s}");
         }
         Cmd::Stats {
@@ -877,6 +925,7 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
             let ds = ds.ok_or_else(|| anyhow::anyhow!("internal: no dataset"))?;
+            ds.check_model_geometry(m.as_ref())?;
             let obs = cuticle::batch::observations_for(&ds, m.as_ref(), &chans)?;
             let names: Vec<&str> = m.outputs().iter().map(|o| o.name).collect();
             let f = match &other {
@@ -927,6 +976,7 @@ fn run(cli: Cli) -> Result<()> {
                     ds.leaf_ids()[0]
                 );
             }
+            ds.check_model_geometry(m.as_ref())?;
             let obs = cuticle::batch::observations_for(&ds, m.as_ref(), &chans)?;
             let priors = prior
                 .iter()
@@ -1024,6 +1074,7 @@ fn run(cli: Cli) -> Result<()> {
             let mut cands = Vec::new();
             for id in &models {
                 let m = reg.get(id)?;
+                ds.check_model_geometry(m.as_ref())?;
                 let has = |n: &str| m.params().iter().any(|p| p.name == n);
                 let mut c = cuticle::compare::Candidate::of(id);
                 let (df, dp) = cuticle::fit::default_free(m.as_ref());
@@ -1280,37 +1331,32 @@ fn run(cli: Cli) -> Result<()> {
                 std::process::exit(1);
             }
         }
-        Cmd::Models { show: None, format } => {
-            let mut out = std::io::stdout().lock();
-            match format {
-                ListFormat::Text => {
-                    let w = reg.ids().map(str::len).max().unwrap_or(8);
-                    for m in reg.models() {
-                        writeln!(out, "{:w$}  {}", m.id(), m.summary())?;
-                    }
-                }
-                ListFormat::Json => {
-                    let d: Vec<_> = reg
-                        .models()
-                        .map(|m| cuticle::describe::describe(m.as_ref()))
-                        .collect();
-                    writeln!(out, "{}", serde_json::to_string_pretty(&d)?)?;
+        Cmd::Models { show: None, format } => match format {
+            ListFormat::Text => {
+                let w = reg.ids().map(str::len).max().unwrap_or(8);
+                for m in reg.models() {
+                    println!("{:w$}  {}", m.id(), m.summary());
                 }
             }
-        }
+            ListFormat::Json => {
+                let d: Vec<_> = reg
+                    .models()
+                    .map(|m| cuticle::describe::describe(m.as_ref()))
+                    .collect();
+                println!("{}", serde_json::to_string_pretty(&d)?);
+            }
+        },
         Cmd::Models {
             show: Some(ShowCmd::Show { id }),
             format,
         } => {
             let m = reg.get(&id)?;
-            let mut out = std::io::stdout().lock();
             match format {
-                ListFormat::Text => write!(out, "{}", cuticle::describe::show_text(m.as_ref()))?,
-                ListFormat::Json => writeln!(
-                    out,
+                ListFormat::Text => print!("{}", cuticle::describe::show_text(m.as_ref())),
+                ListFormat::Json => println!(
                     "{}",
                     serde_json::to_string_pretty(&cuticle::describe::describe(m.as_ref()))?
-                )?,
+                ),
             }
         }
         Cmd::Plot { what } => plot(&reg, what)?,

@@ -39,8 +39,10 @@
 //! Unknown, missing or repeated columns; unknown manifest keys; wrong field counts; numbers that
 //! do not parse or are NaN/∞; zenith angles outside [0, 90]; σ ≤ 0; wavelengths ≤ 0; unknown
 //! channel, quantity or mode names; duplicate rows (same leaf, θi, θr, φ, λ, channel and mode);
-//! BRF and BRDF rows mixed in one file; an empty table. [`Dataset::check_wavelengths`] checks a
-//! model's wavelength range. Nothing is ever dropped silently: every problem is an error.
+//! BRF and BRDF rows mixed in one file; an empty table. [`Dataset::check_model_geometry`]
+//! checks the rows against a model (its wavelength table and angle limits; the CLI's `fit`,
+//! `sample`, `compare` and `acquire --fit` call it), [`Dataset::check_wavelengths`] against a
+//! given range. Nothing is ever dropped silently: every problem is an error.
 //!
 //! ```
 //! use cuticle::data::{Channel, Dataset};
@@ -905,6 +907,68 @@ impl Dataset {
                 ));
             }
             seen.insert(key, i);
+        }
+        Ok(())
+    }
+
+    /// Check that `model` can evaluate every row's geometry ([`Model::check_geometry`]: its
+    /// wavelength table, e.g. PROSPECT-D's 400–2500 nm, and its angle limits), so that a fit
+    /// fails on the row that breaks it, located at `file:line:column`, with the model's own
+    /// reason and fix. Each distinct geometry is checked once.
+    ///
+    /// # Errors
+    /// [`ErrorKind::WavelengthOutOfRange`] (or [`ErrorKind::ZenithOutOfRange`] for an angle) at
+    /// the first row the model refuses.
+    ///
+    /// [`Model::check_geometry`]: cuticle_models::model::Model::check_geometry
+    pub fn check_model_geometry(
+        &self,
+        model: &dyn cuticle_models::model::Model,
+    ) -> Result<(), DatasetError> {
+        use cuticle_models::model::ModelError;
+        let mut seen = std::collections::HashSet::new();
+        for i in 0..self.len() {
+            let (ti, tr, ph, wl) = (
+                self.theta_i_deg[i],
+                self.theta_r_deg[i],
+                self.phi_deg[i],
+                self.wavelength_nm[i],
+            );
+            if !seen.insert([ti, tr, ph, wl].map(f64::to_bits)) {
+                continue;
+            }
+            let err = match model.check_geometry(&Geometry::from_deg(ti, tr, ph, wl)) {
+                Ok(()) => continue,
+                Err(e) => e,
+            };
+            let (kind, field) = match &err {
+                ModelError::Geometry { field, .. } => match *field {
+                    "theta_i_deg" => (ErrorKind::ZenithOutOfRange, Field::ThetaI),
+                    "theta_r_deg" => (ErrorKind::ZenithOutOfRange, Field::ThetaR),
+                    "phi_deg" => (ErrorKind::ZenithOutOfRange, Field::Phi),
+                    _ => (ErrorKind::WavelengthOutOfRange, Field::Wavelength),
+                },
+                _ => (ErrorKind::WavelengthOutOfRange, Field::Wavelength),
+            };
+            let what = match &err {
+                ModelError::Geometry { reason, .. } => reason.clone(),
+                other => other.to_string(),
+            };
+            return Err(DatasetError::invalid(
+                kind,
+                self.location(i, field),
+                format!(
+                    "{} = {}: model `{}` cannot evaluate this row: {what}; drop these rows                      (filter the file) or choose a model that covers them",
+                    field.name(),
+                    match field {
+                        Field::ThetaI => ti,
+                        Field::ThetaR => tr,
+                        Field::Phi => ph,
+                        _ => wl,
+                    },
+                    model.id()
+                ),
+            ));
         }
         Ok(())
     }

@@ -554,3 +554,37 @@ fn observations_feed_a_registered_model() {
     let p = FitProblem::new(m, obs, roles).unwrap();
     assert_eq!(p.n_residuals(), 6);
 }
+
+#[test]
+fn dataset_error_row_outside_a_models_table_names_file_line_column_and_fix() {
+    let reg = crate::registry::Registry::builtin().unwrap();
+    let d = Dataset::from_csv_str(
+        &csv(&[
+            "a,30,30,180,550,total,brf,0.1,0.01",
+            "a,30,30,180,450,p,brf,0.1,0.01",
+            "a,30,30,180,350,s,brf,0.1,0.01",
+        ]),
+        "t.csv",
+    )
+    .unwrap();
+    // PROSPECT-D's table starts at 400 nm: the third data row (line 4) is refused.
+    let m = reg.get("leaf_mirror_prospect").unwrap();
+    let e = d.check_model_geometry(m.as_ref()).unwrap_err();
+    assert_eq!(e.kind(), Some(ErrorKind::WavelengthOutOfRange), "{e}");
+    let s = e.to_string();
+    assert!(s.starts_with("t.csv:4:5: wavelength_nm = 350: "), "{s}");
+    assert!(s.contains("model `leaf_mirror_prospect`"), "{s}");
+    assert!(s.contains("[400, 2500] nm"), "{s}");
+    assert!(s.contains("drop these rows"), "{s}");
+    // A model without a table accepts the same rows; a filtered dataset keeps locations.
+    d.check_model_geometry(reg.get("leaf_mirror").unwrap().as_ref())
+        .unwrap();
+    d.filter(|r| r.wavelength_nm > 400.0)
+        .check_model_geometry(m.as_ref())
+        .unwrap();
+    let e = d
+        .filter(|r| r.wavelength_nm < 500.0)
+        .check_model_geometry(m.as_ref())
+        .unwrap_err();
+    assert!(e.to_string().starts_with("t.csv:4:5: "), "{e}");
+}

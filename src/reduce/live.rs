@@ -44,7 +44,13 @@ impl LiveReducer {
     /// # Errors
     /// As [`super::reduce_to_dataset`] on those frames.
     pub fn partial(&mut self, frames: usize) -> Result<(Dataset, ReduceSummary), ReduceError> {
-        reduce_impl(&self.raw, &self.opts, Some(frames), Some(&mut self.cache))
+        reduce_impl(
+            &self.raw,
+            &self.opts,
+            Some(frames),
+            Some(&mut self.cache),
+            None,
+        )
     }
 
     /// Reduce the whole RUN folder: the same dataset as [`super::reduce_to_dataset`] (DHRF
@@ -53,7 +59,7 @@ impl LiveReducer {
     /// # Errors
     /// As [`super::reduce_to_dataset`].
     pub fn finish(&mut self) -> Result<(Dataset, ReduceSummary), ReduceError> {
-        reduce_impl(&self.raw, &self.opts, None, Some(&mut self.cache))
+        reduce_impl(&self.raw, &self.opts, None, Some(&mut self.cache), None)
     }
 
     /// Frames whose ROI statistics are cached.

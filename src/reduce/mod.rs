@@ -339,8 +339,27 @@ pub fn reduce_run_to(
     opts: &ReduceOptions,
     folder_format: &dyn crate::data::TableFormat,
 ) -> Result<ReduceSummary, ReduceError> {
+    reduce_run_with_progress(raw_dir, out, opts, folder_format, None)
+}
+
+/// Called with (frames read, frames of the run) as the frame files are read, from the worker
+/// threads (in no particular order of calls; `done` counts up to `total`), so that a long
+/// reduction can show a progress bar. It must be cheap: throttle any drawing.
+pub type ReduceProgress<'a> = &'a (dyn Fn(usize, usize) + Sync);
+
+/// [`reduce_run_to`] reporting progress to `progress` (see [`ReduceProgress`]).
+///
+/// # Errors
+/// As [`reduce_run_to`].
+pub fn reduce_run_with_progress(
+    raw_dir: &Path,
+    out: &Path,
+    opts: &ReduceOptions,
+    folder_format: &dyn crate::data::TableFormat,
+    progress: Option<ReduceProgress<'_>>,
+) -> Result<ReduceSummary, ReduceError> {
     let t0 = std::time::Instant::now();
-    let (ds, mut summary) = reduce_to_dataset(raw_dir, opts)?;
+    let (ds, mut summary) = reduce_impl(raw_dir, opts, None, None, progress)?;
     ds.write_to(out, folder_format)?;
     summary.elapsed_s = t0.elapsed().as_secs_f64();
     Ok(summary)
@@ -367,7 +386,7 @@ pub fn reduce_to_dataset(
     raw_dir: &Path,
     opts: &ReduceOptions,
 ) -> Result<(Dataset, ReduceSummary), ReduceError> {
-    reduce_impl(raw_dir, opts, None, None)
+    reduce_impl(raw_dir, opts, None, None, None)
 }
 
 /// A dark epoch's identity: the reference block (first and last record) and (gain, exposure)
@@ -391,12 +410,14 @@ impl ReduceCache {
 }
 
 /// The reduction of [`reduce_to_dataset`]; `limit` = reduce only the first `limit` frames
-/// (a prefix of a run in progress: no DHRF); `cache` = reuse and keep frame statistics.
+/// (a prefix of a run in progress: no DHRF); `cache` = reuse and keep frame statistics;
+/// `progress` = told (frames read, frames) as frame files are read.
 pub(crate) fn reduce_impl(
     raw_dir: &Path,
     opts: &ReduceOptions,
     limit: Option<usize>,
     mut cache: Option<&mut ReduceCache>,
+    progress: Option<ReduceProgress<'_>>,
 ) -> Result<(Dataset, ReduceSummary), ReduceError> {
     let t0 = std::time::Instant::now();
     let read_text = |p: &Path| -> Result<String, ReduceError> {
@@ -546,15 +567,24 @@ pub(crate) fn reduce_impl(
     epoch_keys.sort_unstable();
     let dark_id = |k: &(usize, DKey)| -> DarkId { (blocks[k.0], k.1) };
     let shared = cache.as_deref();
+    let read = std::sync::atomic::AtomicUsize::new(0);
+    let tick = |n: usize| {
+        if let Some(p) = progress {
+            let done = read.fetch_add(n, std::sync::atomic::Ordering::Relaxed) + n;
+            p(done, n_rec);
+        }
+    };
     let dark_data: Vec<Result<Vec<f64>, ReduceError>> = epoch_keys
         .par_iter()
         .map(|k| {
+            let list = &dark_epochs[k];
             if let Some(d) = shared.and_then(|c| c.darks.get(&dark_id(k))) {
+                tick(list.len());
                 return Ok(d.clone());
             }
-            let list = &dark_epochs[k];
             let mut acc = vec![0.0; roi_box.pixels()];
             for &i in list {
+                tick(1);
                 let f = load(i)?;
                 for y in 0..roi_box.height {
                     for x in 0..roi_box.width {
@@ -610,6 +640,7 @@ pub(crate) fn reduce_impl(
     let stats_res: Vec<Result<RoiStats, ReduceError>> = work
         .par_iter()
         .map(|&i| {
+            tick(1);
             if let Some(s) = shared.and_then(|c| c.stats.get(&stat_key(i))) {
                 return Ok(*s);
             }
