@@ -148,8 +148,17 @@ impl LctfFileCamera {
                 return Err(refuse(format!("hook program `{p}` is not a file")));
             }
         }
+        // A path without a directory part (`capture.sh`) would be looked up on `PATH` by exec:
+        // make every program path absolute so that exactly the named file runs.
+        let mut cfg = cfg.clone();
+        for p in std::iter::once(&mut cfg.capture_program).chain(cfg.tune_program.iter_mut()) {
+            *p = std::path::absolute(&*p)
+                .map_err(|e| refuse(format!("hook program `{p}`: {e}")))?
+                .display()
+                .to_string();
+        }
         Ok(Self {
-            cfg: cfg.clone(),
+            cfg,
             wavelength_nm: None,
             gain: 1.0,
             exposure_s: 0.1,
@@ -433,6 +442,29 @@ mod tests {
         // A second capture sees the next new file, not the old one.
         let f2 = cam.capture(43).unwrap();
         assert_eq!(f2, fixture());
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn lctf_hook_program_without_a_folder_runs_that_file_not_one_on_path() {
+        // `Cargo.toml` exists in the test's working folder (the package root) but is not
+        // executable; were it looked up on PATH the error would be "No such file".
+        let d = tmpdir("bare");
+        let mut cam = LctfFileCamera::new(&cfg(&d, "Cargo.toml".into(), vec![])).unwrap();
+        match cam.capture(0).unwrap_err() {
+            DeviceError::Hook {
+                program, message, ..
+            } => {
+                let want = std::env::current_dir().unwrap().join("Cargo.toml");
+                assert_eq!(Path::new(&program), want);
+                assert!(message.contains("ermission denied"), "{message}");
+            }
+            e => panic!("{e}"),
+        }
+        // A plan given without a folder (`cuticle acquire plan.toml`) anchors its paths at
+        // "", which leaves exactly such a bare name: `new` is what makes it safe.
+        let c = cfg(&d, "capture.sh".into(), vec![]).resolved(Path::new(""));
+        assert_eq!(c.capture_program, "capture.sh");
         let _ = std::fs::remove_dir_all(&d);
     }
 
