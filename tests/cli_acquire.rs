@@ -504,3 +504,87 @@ fn cli_reduce_format_parquet_without_the_feature_says_how_to_get_it() {
     assert!(err.contains("--features parquet"), "{err}");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// Every file of a RUN folder except the journal (whose wall-clock times differ), with bytes.
+fn run_files(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.file_name().unwrap() != "journal.jsonl" {
+                let rel = p.strip_prefix(dir).unwrap().to_path_buf();
+                out.push((rel, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+#[test]
+fn cli_acquire_killed_then_resumed_equals_an_uninterrupted_run() {
+    let d = tmp("kill");
+    let mirror = plan("thesis-mirror.toml");
+    let (a, b) = (d.join("A"), d.join("B"));
+    let args = |out: &Path| {
+        vec![
+            "acquire".to_string(),
+            mirror.to_str().unwrap().into(),
+            "--bands".into(),
+            "550,660".into(),
+            "--out".into(),
+            out.to_str().unwrap().into(),
+        ]
+    };
+    ok(&run(&strs(&args(&a))));
+    // SIGKILL the CLI once a third of the frames are written.
+    let mut child = cuticle(&strs(&args(&b)))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let lines = || {
+        std::fs::read_to_string(b.join("frames.csv"))
+            .map(|t| t.lines().count())
+            .unwrap_or(0)
+    };
+    let t0 = std::time::Instant::now();
+    while lines() < 50 && child.try_wait().unwrap().is_none() {
+        assert!(t0.elapsed().as_secs() < 120, "child stuck");
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    child.kill().unwrap();
+    let st = child.wait().unwrap();
+    let total = std::fs::read_to_string(a.join("frames.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    assert!(
+        !st.success() && lines() < total,
+        "the kill landed after the run ended"
+    );
+    // Without --resume the partial folder is refused, naming the fix; nothing changes.
+    let before = run_files(&b);
+    let o = run(&strs(&args(&b)));
+    assert_eq!(o.status.code(), Some(2));
+    let err = text(&o.stderr);
+    assert!(
+        err.contains("already holds") && err.contains("--resume"),
+        "{err}"
+    );
+    assert_eq!(run_files(&b), before);
+    // With --resume it finishes; the RUN folder equals the uninterrupted one byte for byte.
+    let mut resume = args(&b);
+    resume.push("--resume".into());
+    let out = ok(&run(&strs(&resume)));
+    assert!(out.contains(", resumed after "), "{out}");
+    assert_eq!(run_files(&a), run_files(&b));
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -93,7 +93,8 @@ enum Cmd {
         keep_runs: bool,
     },
     /// Run a scan plan on a device (`sim`, `marlin:PORT`, `marlin-sim:PORT`) into a RUN folder.
-    /// Prints frames, estimated duration and disk use first; resumes a partial RUN folder.
+    /// Prints frames, estimated duration and disk use first; `--resume` continues a partial
+    /// RUN folder.
     Acquire {
         /// Scan plan (TOML), e.g. datasets/plans/thesis-mirror.toml.
         plan: PathBuf,
@@ -109,6 +110,10 @@ enum Cmd {
         /// Only print the plan estimate.
         #[arg(long)]
         dry_run: bool,
+        /// Continue the partial RUN folder given by --out: frames already there (journal,
+        /// hashes checked) are skipped exactly. Without it a RUN folder holding frames is refused.
+        #[arg(long)]
+        resume: bool,
         /// Reduce as frames arrive and refit this model (bounded LM, default free set) after
         /// each completed geometry; estimates to stderr and RUN/fit_live.json.
         #[arg(long, value_name = "MODEL")]
@@ -741,6 +746,7 @@ fn run(cli: Cli) -> Result<()> {
             out,
             bands,
             dry_run,
+            resume,
             fit,
             fix,
             free,
@@ -770,6 +776,15 @@ fn run(cli: Cli) -> Result<()> {
             let out = out.ok_or_else(|| {
                 anyhow::anyhow!("--out RUN is required unless --dry-run is given")
             })?;
+            let done = std::fs::read_to_string(out.join("frames.csv"))
+                .map(|t| t.lines().count().saturating_sub(1))
+                .unwrap_or(0);
+            if done > 0 && !resume {
+                anyhow::bail!(
+                    "`{}` already holds {done} frames of a run; add --resume to continue it (or give a new --out)",
+                    out.display()
+                );
+            }
             let mut devices = cuticle::acquire::Devices::from_spec(&p, &device)?;
             let mut obs = cuticle::acquire::ConsoleObserver::new(!device.starts_with("sim"));
             obs.progress &= !quiet;
@@ -814,7 +829,7 @@ fn run(cli: Cli) -> Result<()> {
                 if s.complete {
                     ""
                 } else {
-                    " — incomplete; run the same command again to continue"
+                    " — incomplete; run the same command with --resume to continue"
                 }
             );
         }
