@@ -58,6 +58,7 @@ pub fn observations_for(
 ) -> Result<Vec<Observation>, DatasetError> {
     let chans = default_channels(ds, channels);
     let ds = ds.filter(|r| chans.contains(&r.channel));
+    ds.check_model_geometry(model)?;
     let names: Vec<&str> = model.outputs().iter().map(|o| o.name).collect();
     ds.to_observations(&names)
 }

@@ -528,7 +528,10 @@ mod tests {
         assert_eq!(m.entries().len(), 2);
         assert_eq!(m.entries()[0].0.name(), "differential-evolution");
         assert_eq!(m.entries()[1].1, 0.2);
-        assert_eq!(MoveSet::parse("stretch").expect("valid").entries()[0].1, 1.0);
+        assert_eq!(
+            MoveSet::parse("stretch").expect("valid").entries()[0].1,
+            1.0
+        );
         let e = MoveSet::parse("walk:1").expect_err("unknown");
         assert!(e.to_string().contains("walk"), "{e}");
         let e = MoveSet::parse("de:x").expect_err("bad weight");
