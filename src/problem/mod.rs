@@ -537,18 +537,31 @@ impl FitProblem {
     pub fn predict(&self, x: &[f64], pred: &mut [f64]) -> Result<(), ModelError> {
         self.check_len(x, pred.len(), "predict")?;
         let n_out = self.model.outputs().len();
-        let mut out = Vec::new();
-        for (gi, g) in self.groups.iter().enumerate() {
-            let p = self.model_params(x, gi);
-            self.model.check_params(&p)?;
-            out.clear();
-            out.resize(g.geoms.len() * n_out, 0.0);
-            self.model.eval(&p, &g.geoms, &mut out)?;
-            for &(i, slot, k) in &g.obs {
-                pred[i] = out[slot * n_out + k];
-            }
+        // The model's output block is a per-thread buffer reused across calls: samplers call
+        // this once per proposal, and a fresh allocation of a full-spectrum block (> 128 KiB)
+        // is an mmap with page faults every time.
+        thread_local! {
+            static OUT: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
         }
-        Ok(())
+        OUT.with(|cell| {
+            let mut fresh = Vec::new();
+            let mut guard = cell.try_borrow_mut();
+            let out: &mut Vec<f64> = match guard.as_deref_mut() {
+                Ok(v) => v,
+                Err(_) => &mut fresh, // re-entered (a model evaluating a problem): no sharing
+            };
+            for (gi, g) in self.groups.iter().enumerate() {
+                let p = self.model_params(x, gi);
+                self.model.check_params(&p)?;
+                out.clear();
+                out.resize(g.geoms.len() * n_out, 0.0);
+                self.model.eval(&p, &g.geoms, out)?;
+                for &(i, slot, k) in &g.obs {
+                    pred[i] = out[slot * n_out + k];
+                }
+            }
+            Ok(())
+        })
     }
 
     /// Weighted residuals r_i = (model_i − y_i)/σ_i.

@@ -472,11 +472,24 @@ impl Objective {
         if x.len() != self.dim() {
             return f64::NAN;
         }
-        let mut r = vec![0.0; self.n_observations()];
-        match self.problem.residuals(&x[..self.problem.n_free()], &mut r) {
-            Ok(()) => self.ll_from_residuals(&r, x),
-            Err(_) => f64::NEG_INFINITY,
+        // Per-thread residual buffer (one log-likelihood per sampler proposal).
+        thread_local! {
+            static R: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
         }
+        R.with(|cell| {
+            let mut fresh = Vec::new();
+            let mut guard = cell.try_borrow_mut();
+            let r: &mut Vec<f64> = match guard.as_deref_mut() {
+                Ok(v) => v,
+                Err(_) => &mut fresh,
+            };
+            r.clear();
+            r.resize(self.n_observations(), 0.0);
+            match self.problem.residuals(&x[..self.problem.n_free()], r) {
+                Ok(()) => self.ll_from_residuals(r, x),
+                Err(_) => f64::NEG_INFINITY,
+            }
+        })
     }
 
     /// Log posterior: prior + likelihood, −∞ (model not evaluated) outside the boxes or a

@@ -144,20 +144,25 @@ def prospect_part(cu, emcee, quick):
     t0 = time.perf_counter()
     s2.run_mcmc(p0, steps, progress=False)
     t_e2 = time.perf_counter() - t0
-    run = obj.sample(n_walkers=nw, n_steps=steps, initial=p0, moves="stretch", seed=4)
     disc = steps // 10
     te = tau_of(s2.get_chain(), disc)
-    tc = tau_of(run["chain"], disc)
     kept = steps - disc
-    step_c = run["seconds"] / steps
-    ess_c = nw / tc.max() / step_c
     ess_e = nw / te.max() / step_e
     ess_e2 = nw / te.max() / (t_e2 / steps)
-    row = [steps, nw, te.max(), tc.max(), tc.max() / te.max(), step_e * 1e3, step_c * 1e3,
-           ess_e, ess_e2, ess_c, ess_c / ess_e, run["threads"]]
-    print(f"prospect: tau emcee {te.max():.1f}, cuticle {tc.max():.1f}; step emcee(prosail) "
-          f"{step_e * 1e3:.1f} ms, cuticle {step_c * 1e3:.3f} ms; ESS/s {ess_e:.1f} vs "
-          f"{ess_c:.0f} ({ess_c / ess_e:.0f}x)", flush=True)
+    rows = []
+    # cuticle with emcee's default move (like for like), then with its own default
+    # (`cuticle sample --moves de:0.8,snooker:0.2`).
+    for label, moves in [("stretch", "stretch"), ("de:0.8,snooker:0.2", [("de", 0.8), ("snooker", 0.2)])]:
+        run = obj.sample(n_walkers=nw, n_steps=steps, initial=p0, moves=moves, seed=4)
+        tc = tau_of(run["chain"], disc)
+        step_c = run["seconds"] / steps
+        ess_c = nw / tc.max() / step_c
+        rows.append([label, steps, nw, te.max(), tc.max(), tc.max() / te.max(), step_e * 1e3,
+                     step_c * 1e3, ess_e, ess_e2, ess_c, ess_c / ess_e, run["threads"]])
+        print(f"prospect ({label}): tau emcee {te.max():.1f}, cuticle {tc.max():.1f}; step "
+              f"emcee(prosail) {step_e * 1e3:.1f} ms, cuticle {step_c * 1e3:.3f} ms; ESS/s "
+              f"{ess_e:.1f} vs {ess_c:.0f} ({ess_c / ess_e:.0f}x)", flush=True)
+    row = rows
     return row, dev, lp_ps - lp_cu, kept
 
 
@@ -186,7 +191,8 @@ def main():
         checks.append((f"ESS/s ratio {r[0]} >= 50x", r[15] >= 50, a.timing_bars, f"{r[15]:.0f}x"))
     if not a.skip_prospect:
         row, dev, dlp, kept = prospect_part(cu, emcee, a.quick)
-        header = ["steps", "walkers", "tau_max emcee (cuticle density)", "tau_max cuticle",
+        header = ["cuticle moves", "steps", "walkers", "tau_max emcee (cuticle density)",
+                  "tau_max cuticle",
                   "tau ratio", "ms/step emcee (prosail)", "ms/step cuticle",
                   "ESS/s emcee (prosail)", "ESS/s emcee (cuticle density)", "ESS/s cuticle",
                   "ESS/s ratio", "cuticle threads"]
@@ -195,14 +201,17 @@ def main():
                  f"cuticle spectra max |diff| {dev:.1e}, log-density difference {dlp:.2e} at the "
                  f"truth.",
                  "ESS/s emcee (prosail) = walkers / tau_max / (wall per step of emcee on prosail's "
-                 "numpy PROSPECT-D), tau_max from emcee on the same posterior (cuticle's density). "
-                 "Target ratio >= 100x."]
-        write_table("samplers_prospect", header, [row], "emcee vs cuticle: PROSPECT-D posterior",
+                 "numpy PROSPECT-D), tau_max from emcee (its default stretch move) on the same posterior "
+                 "(cuticle's density). Rows: cuticle with the stretch move (like for like) and with "
+                 "its `cuticle sample` default de:0.8,snooker:0.2. Target ratio >= 100x."]
+        write_table("samplers_prospect", header, row, "emcee vs cuticle: PROSPECT-D posterior",
                     notes)
-        checks.append(("tau ratio on PROSPECT-D (reported)", abs(row[4] - 1) <= TAU_TOL, False,
-                       f"{row[4]:.3f}"))
-        checks.append(("PROSPECT-D ESS/s ratio >= 100x", row[10] >= 100, a.timing_bars,
-                       f"{row[10]:.0f}x"))
+        like = row[0]
+        checks.append(("tau ratio on PROSPECT-D, stretch (reported)", abs(like[5] - 1) <= TAU_TOL,
+                       False, f"{like[5]:.3f}"))
+        for r in row:
+            checks.append((f"PROSPECT-D ESS/s ratio >= 100x ({r[0]})", r[11] >= 100,
+                           a.timing_bars, f"{r[11]:.0f}x"))
     sys.exit(bar(checks))
 
 
