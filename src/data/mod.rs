@@ -1033,7 +1033,9 @@ impl Dataset {
     /// first, or χ² counts the same information twice.
     ///
     /// # Errors
-    /// [`ErrorKind::NotFittable`] for mode `dhrf` or `transmission` rows (filter them out);
+    /// [`ErrorKind::NotFittable`] for mode `dhrf` or `transmission` rows unless the model has a
+    /// `reflectance` / `transmittance` output (PROSPECT-D), which they then map to (channel
+    /// total or unpol, quantity brf);
     /// [`ErrorKind::NoModelOutput`] for a channel without a model output (`alphaN`,
     /// `stokes_i`) or whose output the model lacks.
     pub fn to_observations(&self, output_names: &[&str]) -> Result<Vec<Observation>, DatasetError> {
@@ -1042,14 +1044,42 @@ impl Dataset {
         let mut obs = Vec::with_capacity(self.len());
         for i in 0..self.len() {
             if let Some(m @ (Mode::Dhrf | Mode::Transmission)) = self.mode[i] {
-                return Err(DatasetError::invalid(
-                    ErrorKind::NotFittable,
-                    self.location(i, Field::Mode),
-                    format!(
-                        "mode `{m}` rows are not a reflection model's output at a geometry; \
-                         keep only mode brf/mirror rows (Dataset::filter) before fitting"
-                    ),
-                ));
+                // Hemispherical rows are a leaf model's `reflectance` / `transmittance`
+                // (PROSPECT-D's outputs), in the total or unpolarized channel, as factors.
+                let name = if m == Mode::Dhrf {
+                    "reflectance"
+                } else {
+                    "transmittance"
+                };
+                let ch_ok = matches!(self.channel[i], Channel::Total | Channel::Unpol);
+                match find(name) {
+                    Some(k) if ch_ok && self.quantity == Quantity::Brf => {
+                        obs.push(Observation {
+                            geom: Geometry::from_deg(
+                                self.theta_i_deg[i],
+                                self.theta_r_deg[i],
+                                self.phi_deg[i],
+                                self.wavelength_nm[i],
+                            ),
+                            output: k,
+                            value: self.value[i],
+                            sigma: self.sigma[i],
+                        });
+                        continue;
+                    }
+                    _ => {
+                        return Err(DatasetError::invalid(
+                            ErrorKind::NotFittable,
+                            self.location(i, Field::Mode),
+                            format!(
+                                "mode `{m}` rows are a leaf's hemispherical {name} (channel total \
+                                 or unpol, quantity brf): only a model with a `{name}` output \
+                                 (prospect_d) fits them; otherwise keep only mode brf/mirror \
+                                 rows (Dataset::filter) before fitting"
+                            ),
+                        ));
+                    }
+                }
             }
             let ch = self.channel[i];
             let (k, scale) = match map.get(&ch) {

@@ -512,6 +512,26 @@ fn observations_refuse_dhrf_and_transmission_rows() {
 }
 
 #[test]
+fn observations_map_dhrf_and_transmission_rows_to_prospect_outputs() {
+    let t = format!(
+        "{HEAD},mode\na,0,0,0,550,total,brf,0.1,0.01,dhrf\na,0,0,0,550,total,brf,0.4,0.02,transmission\n"
+    );
+    let d = Dataset::from_csv_str(&t, "t.csv").unwrap();
+    let obs = d
+        .to_observations(&["reflectance", "transmittance"])
+        .unwrap();
+    assert_eq!(obs.len(), 2);
+    assert_eq!((obs[0].output, obs[0].value, obs[0].sigma), (0, 0.1, 0.01));
+    assert_eq!((obs[1].output, obs[1].value, obs[1].sigma), (1, 0.4, 0.02));
+    // A polarized channel of a hemispherical row has no PROSPECT-D output.
+    let t = format!("{HEAD},mode\na,0,0,0,550,s,brf,0.1,0.01,dhrf\n");
+    let d = Dataset::from_csv_str(&t, "t.csv").unwrap();
+    let e = d.to_observations(&["reflectance"]).unwrap_err();
+    assert_eq!(e.kind(), Some(ErrorKind::NotFittable));
+    assert!(e.to_string().contains("prospect_d"), "{e}");
+}
+
+#[test]
 fn location_from_offset_counts_characters() {
     let t = "ab\nθx = 1\n";
     let l = Location::from_offset("f", t, t.find('x').unwrap());
