@@ -958,7 +958,8 @@ impl Dataset {
                 kind,
                 self.location(i, field),
                 format!(
-                    "{} = {}: model `{}` cannot evaluate this row: {what}; drop these rows                      (filter the file) or choose a model that covers them",
+                    "{} = {}: model `{}` cannot evaluate this row: {what}; drop these rows \
+                     (filter the file) or choose a model that covers them",
                     field.name(),
                     match field {
                         Field::ThetaI => ti,
@@ -1043,7 +1044,7 @@ impl Dataset {
         let mut map: HashMap<Channel, (usize, f64)> = HashMap::new();
         let mut obs = Vec::with_capacity(self.len());
         for i in 0..self.len() {
-            if let Some(m @ (Mode::Dhrf | Mode::Transmission)) = self.mode[i] {
+            let (k, scale) = if let Some(m @ (Mode::Dhrf | Mode::Transmission)) = self.mode[i] {
                 // Hemispherical rows are a leaf model's `reflectance` / `transmittance`
                 // (PROSPECT-D's outputs), in the total or unpolarized channel, as factors.
                 let name = if m == Mode::Dhrf {
@@ -1053,20 +1054,7 @@ impl Dataset {
                 };
                 let ch_ok = matches!(self.channel[i], Channel::Total | Channel::Unpol);
                 match find(name) {
-                    Some(k) if ch_ok && self.quantity == Quantity::Brf => {
-                        obs.push(Observation {
-                            geom: Geometry::from_deg(
-                                self.theta_i_deg[i],
-                                self.theta_r_deg[i],
-                                self.phi_deg[i],
-                                self.wavelength_nm[i],
-                            ),
-                            output: k,
-                            value: self.value[i],
-                            sigma: self.sigma[i],
-                        });
-                        continue;
-                    }
+                    Some(k) if ch_ok && self.quantity == Quantity::Brf => (k, 1.0),
                     _ => {
                         return Err(DatasetError::invalid(
                             ErrorKind::NotFittable,
@@ -1080,46 +1068,47 @@ impl Dataset {
                         ));
                     }
                 }
-            }
-            let ch = self.channel[i];
-            let (k, scale) = match map.get(&ch) {
-                Some(&v) => v,
-                None => {
-                    let Some(brf_name) = ch.model_output() else {
-                        return Err(DatasetError::invalid(
-                            ErrorKind::NoModelOutput,
-                            self.location(i, Field::Channel),
-                            format!(
-                                "channel `{ch}` has no model output; derive total/s/p/stokes_q/stokes_u \
-                                 rows from the polarizer channels, or filter these rows out"
-                            ),
-                        ));
-                    };
-                    let brdf_name = brf_name.replacen("brf", "brdf", 1);
-                    let hit = match self.quantity {
-                        Quantity::Brf => find(brf_name).map(|k| (k, 1.0)),
-                        Quantity::Brdf => find(&brdf_name)
-                            .map(|k| (k, 1.0))
-                            .or_else(|| find(brf_name).map(|k| (k, std::f64::consts::PI))),
-                    };
-                    let Some(v) = hit else {
-                        let wanted = match self.quantity {
-                            Quantity::Brf => format!("`{brf_name}`"),
-                            Quantity::Brdf => format!("`{brdf_name}` or `{brf_name}`"),
+            } else {
+                let ch = self.channel[i];
+                match map.get(&ch) {
+                    Some(&v) => v,
+                    None => {
+                        let Some(brf_name) = ch.model_output() else {
+                            return Err(DatasetError::invalid(
+                                ErrorKind::NoModelOutput,
+                                self.location(i, Field::Channel),
+                                format!(
+                                    "channel `{ch}` has no model output; derive total/s/p/stokes_q/stokes_u \
+                                     rows from the polarizer channels, or filter these rows out"
+                                ),
+                            ));
                         };
-                        return Err(DatasetError::invalid(
-                            ErrorKind::NoModelOutput,
-                            self.location(i, Field::Channel),
-                            format!(
-                                "channel `{ch}` ({}) needs model output {wanted}, but the model gives: {}; \
-                                 choose a model with that output or filter these rows out",
-                                self.quantity,
-                                output_names.join(", ")
-                            ),
-                        ));
-                    };
-                    map.insert(ch, v);
-                    v
+                        let brdf_name = brf_name.replacen("brf", "brdf", 1);
+                        let hit = match self.quantity {
+                            Quantity::Brf => find(brf_name).map(|k| (k, 1.0)),
+                            Quantity::Brdf => find(&brdf_name)
+                                .map(|k| (k, 1.0))
+                                .or_else(|| find(brf_name).map(|k| (k, std::f64::consts::PI))),
+                        };
+                        let Some(v) = hit else {
+                            let wanted = match self.quantity {
+                                Quantity::Brf => format!("`{brf_name}`"),
+                                Quantity::Brdf => format!("`{brdf_name}` or `{brf_name}`"),
+                            };
+                            return Err(DatasetError::invalid(
+                                ErrorKind::NoModelOutput,
+                                self.location(i, Field::Channel),
+                                format!(
+                                    "channel `{ch}` ({}) needs model output {wanted}, but the model gives: {}; \
+                                     choose a model with that output or filter these rows out",
+                                    self.quantity,
+                                    output_names.join(", ")
+                                ),
+                            ));
+                        };
+                        map.insert(ch, v);
+                        v
+                    }
                 }
             };
             obs.push(Observation {
