@@ -405,8 +405,12 @@ fn parse_moves(spec: Option<&Bound<'_, PyAny>>) -> PyResult<MoveSet> {
             value_err("moves: a name or a list of (name, weight): stretch, de, snooker")
         })?
     };
-    let joined: Vec<String> = list.iter().map(|(n, w)| format!("{n}:{w:?}")).collect();
-    MoveSet::parse(&joined.join(",")).map_err(|e| value_err(e.to_string()))
+    let entries = list
+        .into_iter()
+        .map(|(name, w)| Move::from_name(&name).map(|m| (m, w)))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| value_err(e.to_string()))?;
+    MoveSet::new(entries).map_err(|e| value_err(e.to_string()))
 }
 
 fn parse_parallel(s: &str) -> PyResult<Parallelism> {

@@ -42,6 +42,23 @@ use std::sync::Arc;
 /// a value pass), and the values of a dual pass that also supplies the residuals (else empty).
 type PassOutput = (Vec<f64>, Vec<f64>);
 
+/// A per-thread scratch buffer (see [`with_scratch`]).
+pub(crate) type ScratchCell = std::cell::RefCell<Vec<f64>>;
+
+/// Run `f` on the per-thread buffer `cell` (contents unspecified; `f` sizes it), or on a fresh
+/// one when the buffer is already in use further up this thread's stack. Hot per-proposal
+/// paths use it because a fresh full-spectrum block (> 128 KiB) is an mmap with page faults
+/// on every call.
+pub(crate) fn with_scratch<R>(
+    cell: &'static std::thread::LocalKey<ScratchCell>,
+    f: impl FnOnce(&mut Vec<f64>) -> R,
+) -> R {
+    cell.with(|c| match c.try_borrow_mut() {
+        Ok(mut v) => f(&mut v),
+        Err(_) => f(&mut Vec::new()),
+    })
+}
+
 /// One observed value: a model output at a geometry, with its standard deviation.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Observation {
@@ -537,19 +554,12 @@ impl FitProblem {
     pub fn predict(&self, x: &[f64], pred: &mut [f64]) -> Result<(), ModelError> {
         self.check_len(x, pred.len(), "predict")?;
         let n_out = self.model.outputs().len();
-        // The model's output block is a per-thread buffer reused across calls: samplers call
-        // this once per proposal, and a fresh allocation of a full-spectrum block (> 128 KiB)
-        // is an mmap with page faults every time.
+        // The model's output block is a per-thread buffer reused across calls (samplers call
+        // this once per proposal).
         thread_local! {
-            static OUT: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+            static OUT: ScratchCell = const { std::cell::RefCell::new(Vec::new()) };
         }
-        OUT.with(|cell| {
-            let mut fresh = Vec::new();
-            let mut guard = cell.try_borrow_mut();
-            let out: &mut Vec<f64> = match guard.as_deref_mut() {
-                Ok(v) => v,
-                Err(_) => &mut fresh, // re-entered (a model evaluating a problem): no sharing
-            };
+        with_scratch(&OUT, |out| {
             for (gi, g) in self.groups.iter().enumerate() {
                 let p = self.model_params(x, gi);
                 self.model.check_params(&p)?;
@@ -672,17 +682,14 @@ impl FitProblem {
                     r[i] = (values[slot * n_out + kk] - self.obs[i].value) / self.obs[i].sigma;
                 }
             }
-            match k {
-                None => {}
-                Some(k) => {
-                    let col = match self.sources[k] {
-                        Source::Free(c) => c,
-                        Source::PerBand(c) => c + gi,
-                        _ => continue,
-                    };
-                    for &(i, slot, kk) in &g.obs {
-                        jac[i * nf + col] += vals[slot * n_out + kk] / self.obs[i].sigma;
-                    }
+            if let Some(k) = k {
+                let col = match self.sources[k] {
+                    Source::Free(c) => c,
+                    Source::PerBand(c) => c + gi,
+                    _ => continue,
+                };
+                for &(i, slot, kk) in &g.obs {
+                    jac[i * nf + col] += vals[slot * n_out + kk] / self.obs[i].sigma;
                 }
             }
         }

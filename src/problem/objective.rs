@@ -474,15 +474,9 @@ impl Objective {
         }
         // Per-thread residual buffer (one log-likelihood per sampler proposal).
         thread_local! {
-            static R: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+            static R: super::ScratchCell = const { std::cell::RefCell::new(Vec::new()) };
         }
-        R.with(|cell| {
-            let mut fresh = Vec::new();
-            let mut guard = cell.try_borrow_mut();
-            let r: &mut Vec<f64> = match guard.as_deref_mut() {
-                Ok(v) => v,
-                Err(_) => &mut fresh,
-            };
+        super::with_scratch(&R, |r| {
             r.clear();
             r.resize(self.n_observations(), 0.0);
             match self.problem.residuals(&x[..self.problem.n_free()], r) {

@@ -28,13 +28,12 @@
 use super::table::{self, Columns};
 use super::{
     combine, layer_transmission, pile_fraction, plate, plate_terms, stokes_ab, stokes_fraction,
-    tav_sc, ProspectParams, DEG, N_BANDS, PILE_SERIES_BELOW,
+    tav_sc, ProspectParams, N_BANDS, PILE_SERIES_BELOW,
 };
 use crate::model::ModelError;
 use crate::scalar::{Dual, Real};
 use crate::special::expint::{expn_fast, expn_small_with_ln};
 use crate::special::fastmath::{exp_fast, exp_in_domain, ln_fast, ln_in_domain};
-use std::f64::consts::FRAC_PI_2;
 
 /// `R`, `T`, `K` and the partial derivatives of `R` and `T` along `K` and `m = N − 1` at every
 /// table band (400–2500 nm at 1 nm, [`super::wavelengths`]); all vectors hold
@@ -183,15 +182,7 @@ fn grad_chunks(p: &ProspectParams, col: &Columns, bands: &[super::Band], g: &mut
     let c = [p.cab, p.car, p.anth, p.cbrown, p.cw, p.cm];
     let inv_n = p.n.recip();
     let m = p.n - 1.0;
-    let (s2_alpha, c_alpha) = {
-        let a = p.alpha_deg * DEG;
-        let (s, c) = if a >= FRAC_PI_2 {
-            (1.0, 0.0)
-        } else {
-            (a.sin(), a.cos())
-        };
-        (s * s, c)
-    };
+    let (s2_alpha, c_alpha) = super::alpha_terms(p.alpha_deg);
     const CHUNK: usize = 64;
     let z = [0.0; CHUNK];
     let (mut tau, mut dtau, mut talf, mut lk) = (z, z, z, z);

@@ -926,22 +926,26 @@ unsafe fn spectrum_avx2(
     spectrum_chunks(p, col, refl, trans)
 }
 
+/// sin²α and cos α of the top face's cone half-angle (degrees), as `tav` forms them; once for
+/// all bands of [`spectrum`] and `spectrum_grad`.
+#[inline]
+pub(crate) fn alpha_terms(alpha_deg: f64) -> (f64, f64) {
+    let a = alpha_deg * DEG;
+    let (s, c) = if a >= FRAC_PI_2 {
+        (1.0, 0.0)
+    } else {
+        (a.sin(), a.cos())
+    };
+    (s * s, c)
+}
+
 /// The band loop of [`spectrum`] over validated parameters and full-size buffers.
 #[inline(always)]
 fn spectrum_chunks(p: &ProspectParams, col: &table::Columns, refl: &mut [f64], trans: &mut [f64]) {
     let c = [p.cab, p.car, p.anth, p.cbrown, p.cw, p.cm];
     let inv_n = p.n.recip();
     let m = p.n - 1.0;
-    // sin²α and cos α, as `tav` forms them, once for all bands.
-    let (s2_alpha, c_alpha) = {
-        let a = p.alpha_deg * DEG;
-        let (s, c) = if a >= FRAC_PI_2 {
-            (1.0, 0.0)
-        } else {
-            (a.sin(), a.cos())
-        };
-        (s * s, c)
-    };
+    let (s2_alpha, c_alpha) = alpha_terms(p.alpha_deg);
     // The bands go through in chunks, one stage at a time over a chunk, with the same per-band
     // operations in the same order as `leaf_core` (hence the same results up to the last bits of
     // ln/exp). One

@@ -19,8 +19,18 @@ pub(crate) fn factor(j: &DMatrix<f64>, f: &DVector<f64>) -> (DMatrix<f64>, DVect
     // Column-major storage: column c is data[c·m..(c+1)·m].
     let data = j.as_slice();
     let col = |c: usize| &data[c * m..(c + 1) * m];
+    // Nonzeros per column, and per row (in `start[i + 1]`, for the compressed rows below).
+    let mut start = vec![0usize; m + 1];
     let nnz: Vec<usize> = (0..n)
-        .map(|c| col(c).iter().map(|v| usize::from(*v != 0.0)).sum())
+        .map(|c| {
+            let mut count = 0;
+            for (s, v) in start[1..].iter_mut().zip(col(c)) {
+                let nz = usize::from(*v != 0.0);
+                *s += nz;
+                count += nz;
+            }
+            count
+        })
         .collect();
     let total: usize = nnz.iter().sum();
     // Dense (or small) J: Householder, the path the NIST StRD validation was measured on.
@@ -33,17 +43,6 @@ pub(crate) fn factor(j: &DMatrix<f64>, f: &DVector<f64>) -> (DMatrix<f64>, DVect
     let natural = order.iter().enumerate().all(|(k, &c)| k == c);
     // The rows' nonzeros (pivot index in the permuted order, value), sorted by pivot index:
     // compressed rows built column by column.
-    // Dense columns (every row nonzero) skip the tests.
-    let mut start = vec![0usize; m + 1];
-    for &c in &order {
-        if nnz[c] == m {
-            start[1..].iter_mut().for_each(|s| *s += 1);
-        } else {
-            for (i, v) in col(c).iter().enumerate() {
-                start[i + 1] += usize::from(*v != 0.0);
-            }
-        }
-    }
     for i in 0..m {
         start[i + 1] += start[i];
     }

@@ -78,6 +78,26 @@ impl Move {
         }
     }
 
+    /// The move with default settings for `name`: `stretch`, `de` (also
+    /// `differential_evolution`, `differential-evolution`) or `snooker`.
+    ///
+    /// # Errors
+    /// [`McmcError::InvalidSetting`] naming an unknown move and the known ones.
+    pub fn from_name(name: &str) -> Result<Self, McmcError> {
+        match name {
+            "stretch" => Ok(Move::stretch()),
+            "de" | "differential_evolution" | "differential-evolution" => {
+                Ok(Move::differential_evolution())
+            }
+            "snooker" => Ok(Move::snooker()),
+            other => Err(invalid(
+                "moves",
+                other,
+                "known moves: stretch, de, snooker (e.g. de:0.8,snooker:0.2)",
+            )),
+        }
+    }
+
     /// Short name used in messages and reports.
     pub fn name(&self) -> &'static str {
         match self {
@@ -345,8 +365,8 @@ impl MoveSet {
         Self::new(vec![(m, 1.0)])
     }
 
-    /// Parse `NAME[:WEIGHT],…` with names `stretch`, `de` (or `differential_evolution`) and
-    /// `snooker`, e.g. `de:0.8,snooker:0.2`; a missing weight is 1.
+    /// Parse `NAME[:WEIGHT],…` (names as [`Move::from_name`]), e.g. `de:0.8,snooker:0.2`; a
+    /// missing weight is 1.
     ///
     /// # Errors
     /// [`McmcError::InvalidSetting`] naming the bad part, or as [`MoveSet::new`].
@@ -362,21 +382,7 @@ impl MoveSet {
                 }
                 None => (part, 1.0),
             };
-            let m = match name {
-                "stretch" => Move::stretch(),
-                "de" | "differential_evolution" | "differential-evolution" => {
-                    Move::differential_evolution()
-                }
-                "snooker" => Move::snooker(),
-                other => {
-                    return Err(invalid(
-                        "moves",
-                        other,
-                        "known moves: stretch, de, snooker (e.g. de:0.8,snooker:0.2)",
-                    ))
-                }
-            };
-            entries.push((m, w));
+            entries.push((Move::from_name(name)?, w));
         }
         Self::new(entries)
     }

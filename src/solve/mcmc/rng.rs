@@ -37,21 +37,22 @@ impl KeyPrefix {
     /// The prefix `key`.
     #[inline]
     pub(crate) fn new(key: &[u64]) -> Self {
-        let mut h: u64 = 0x6A09_E667_F3BC_C908;
-        for &k in key {
-            h = splitmix64(h ^ splitmix64(k));
-        }
-        Self(h)
+        Self(0x6A09_E667_F3BC_C908).extend(key)
+    }
+
+    /// This prefix followed by `rest`.
+    #[inline]
+    fn extend(self, rest: &[u64]) -> Self {
+        Self(
+            rest.iter()
+                .fold(self.0, |h, &k| splitmix64(h ^ splitmix64(k))),
+        )
     }
 
     /// The stream of this prefix followed by `rest`.
     #[inline]
     pub(crate) fn stream(self, rest: &[u64]) -> StreamRng {
-        let mut h = self.0;
-        for &k in rest {
-            h = splitmix64(h ^ splitmix64(k));
-        }
-        StreamRng::from_hash(h)
+        StreamRng::from_hash(self.extend(rest).0)
     }
 }
 
