@@ -164,14 +164,19 @@ enum Source {
 #[derive(Clone, Debug, Default)]
 struct Group {
     geoms: Vec<Geometry>,
-    /// (observation index, geometry slot, output index).
-    obs: Vec<(usize, usize, usize)>,
+    /// (observation index, position in the group's model output block = geometry slot ·
+    /// n_outputs + output index).
+    obs: Vec<(usize, usize)>,
 }
 
 /// A bound least-squares problem over one model.
 pub struct FitProblem {
     model: Arc<dyn Model>,
     obs: Vec<Observation>,
+    /// `obs[i].value` and `1 / obs[i].sigma` as flat columns (the residual loops read only
+    /// these; a product is cheaper than a quotient in the samplers' hot loop).
+    value: Vec<f64>,
+    inv_sigma: Vec<f64>,
     /// Distinct wavelengths (nm), sorted.
     bands: Vec<f64>,
     /// One group per band when a parameter is per band, otherwise a single group.
@@ -267,7 +272,7 @@ impl FitProblem {
                 g.geoms.push(o.geom);
                 g.geoms.len() - 1
             });
-            g.obs.push((i, slot, o.output));
+            g.obs.push((i, slot * n_out + o.output));
         }
         let bad = |name: &str, reason: String| ProblemError::BadParameter {
             name: name.into(),
@@ -375,9 +380,13 @@ impl FitProblem {
             }
             sources[k] = Source::Tied { of, factor: f };
         }
+        let value = obs.iter().map(|o| o.value).collect();
+        let inv_sigma = obs.iter().map(|o| 1.0 / o.sigma).collect();
         Ok(FitProblem {
             model,
             obs,
+            value,
+            inv_sigma,
             bands,
             groups,
             per_band_groups,
@@ -552,6 +561,12 @@ impl FitProblem {
     /// # Errors
     /// A model refusal (e.g. a wax law leaving [1, 4]); wrong buffer lengths.
     pub fn predict(&self, x: &[f64], pred: &mut [f64]) -> Result<(), ModelError> {
+        self.eval_picked(x, pred, false)
+    }
+
+    /// Predictions (`residual` false) or weighted residuals (true) for every observation:
+    /// one model evaluation per group, each value picked straight from the output block.
+    fn eval_picked(&self, x: &[f64], pred: &mut [f64], residual: bool) -> Result<(), ModelError> {
         self.check_len(x, pred.len(), "predict")?;
         let n_out = self.model.outputs().len();
         // The model's output block is a per-thread buffer reused across calls (samplers call
@@ -566,24 +581,26 @@ impl FitProblem {
                 out.clear();
                 out.resize(g.geoms.len() * n_out, 0.0);
                 self.model.eval(&p, &g.geoms, out)?;
-                for &(i, slot, k) in &g.obs {
-                    pred[i] = out[slot * n_out + k];
+                if residual {
+                    for &(i, at) in &g.obs {
+                        pred[i] = (out[at] - self.value[i]) * self.inv_sigma[i];
+                    }
+                } else {
+                    for &(i, at) in &g.obs {
+                        pred[i] = out[at];
+                    }
                 }
             }
             Ok(())
         })
     }
 
-    /// Weighted residuals r_i = (model_i − y_i)/σ_i.
+    /// Weighted residuals r_i = (model_i − y_i)/σ_i (as a product with 1/σ_i).
     ///
     /// # Errors
     /// As [`FitProblem::predict`].
     pub fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), ModelError> {
-        self.predict(x, r)?;
-        for (ri, o) in r.iter_mut().zip(&self.obs) {
-            *ri = (*ri - o.value) / o.sigma;
-        }
-        Ok(())
+        self.eval_picked(x, r, true)
     }
 
     /// Residuals and their Jacobian (row-major, n_residuals × n_free), exact: one dual pass per
@@ -678,8 +695,8 @@ impl FitProblem {
             let g = &self.groups[gi];
             let values = if k.is_none() { &vals } else { &values };
             if !values.is_empty() {
-                for &(i, slot, kk) in &g.obs {
-                    r[i] = (values[slot * n_out + kk] - self.obs[i].value) / self.obs[i].sigma;
+                for &(i, at) in &g.obs {
+                    r[i] = (values[at] - self.value[i]) * self.inv_sigma[i];
                 }
             }
             if let Some(k) = k {
@@ -688,8 +705,8 @@ impl FitProblem {
                     Source::PerBand(c) => c + gi,
                     _ => continue,
                 };
-                for &(i, slot, kk) in &g.obs {
-                    jac[i * nf + col] += vals[slot * n_out + kk] / self.obs[i].sigma;
+                for &(i, at) in &g.obs {
+                    jac[i * nf + col] += vals[at] * self.inv_sigma[i];
                 }
             }
         }

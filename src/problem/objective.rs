@@ -458,11 +458,30 @@ impl Objective {
         let s = self.scale(x);
         let inv = 1.0 / s;
         let n = r.len() as f64;
-        let mut acc = 0.0;
-        for &ri in r {
-            let z = ri * inv;
-            acc += self.loss.rho(z * z)[0];
-        }
+        let acc = if self.loss == Loss::Linear {
+            // Plain χ²/s²: four running sums (vectorisable; samplers spend their
+            // non-model time here).
+            let mut lanes = [0.0f64; 4];
+            let chunks = r.chunks_exact(4);
+            let tail = chunks.remainder();
+            for c in chunks {
+                for (l, &ri) in lanes.iter_mut().zip(c) {
+                    *l += ri * ri;
+                }
+            }
+            let mut acc = (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]);
+            for &ri in tail {
+                acc += ri * ri;
+            }
+            acc * inv * inv
+        } else {
+            let mut acc = 0.0;
+            for &ri in r {
+                let z = ri * inv;
+                acc += self.loss.rho(z * z)[0];
+            }
+            acc
+        };
         -0.5 * acc - n * s.ln() - self.ln_sigma_sum - n * self.ln_c.unwrap_or(0.0)
     }
 

@@ -1102,24 +1102,43 @@ impl ProspectD {
         }
         let params = ProspectParams::from_slice(p).ok()?;
         thread_local! {
-            static BUF: std::cell::RefCell<(Vec<f64>, Vec<f64>)> =
-                std::cell::RefCell::new((vec![0.0; N_BANDS], vec![0.0; N_BANDS]));
+            static BUF: std::cell::RefCell<(Vec<f64>, Vec<f64>, Vec<usize>)> =
+                std::cell::RefCell::new((vec![0.0; N_BANDS], vec![0.0; N_BANDS], Vec::new()));
         }
         BUF.with(|b| {
-            let (r, t) = &mut *b.borrow_mut();
-            // Indices first, so a refused wavelength costs no spectrum.
-            let mut idx = Vec::with_capacity(geoms.len());
-            for g in geoms {
-                let x = g.wavelength_nm - WAVELENGTH_MIN_NM;
-                if !(x >= 0.0 && x.fract() == 0.0 && (x as usize) < N_BANDS) {
-                    return None;
+            let (r, t, idx) = &mut *b.borrow_mut();
+            // Table rows first, so a refused wavelength costs no spectrum. A measured spectrum
+            // is usually one run of consecutive whole-nm bands: then the pick is a copy.
+            let row = |w: f64| -> Option<usize> {
+                let x = w - WAVELENGTH_MIN_NM;
+                // `x as usize` saturates (NaN → 0), so the round trip also rejects those.
+                let i = x as usize;
+                (x >= 0.0 && i as f64 == x && i < N_BANDS).then_some(i)
+            };
+            let i0 = row(geoms[0].wavelength_nm)?;
+            let run = i0 + geoms.len() <= N_BANDS
+                && geoms
+                    .iter()
+                    .zip(&WAVELENGTHS[i0..])
+                    .all(|(g, &w)| g.wavelength_nm == w);
+            if !run {
+                idx.clear();
+                for g in geoms {
+                    idx.push(row(g.wavelength_nm)?);
                 }
-                idx.push(x as usize);
             }
             spectrum(&params, r, t).ok()?;
-            for (o, &i) in out.chunks_exact_mut(2).zip(&idx) {
-                o[0] = r[i];
-                o[1] = t[i];
+            if run {
+                let (r, t) = (&r[i0..i0 + geoms.len()], &t[i0..i0 + geoms.len()]);
+                for ((o, &ri), &ti) in out.chunks_exact_mut(2).zip(r).zip(t) {
+                    o[0] = ri;
+                    o[1] = ti;
+                }
+            } else {
+                for (o, &i) in out.chunks_exact_mut(2).zip(idx.iter()) {
+                    o[0] = r[i];
+                    o[1] = t[i];
+                }
             }
             Some(())
         })
