@@ -353,7 +353,12 @@ impl LambertianCuticle {
                 }
             };
             let (rsi, rpi) = at(g.theta_i, &mut last_i);
-            let (rsr, rpr) = at(g.theta_r, &mut last_r);
+            // Mirror geometry views at the incidence angle: the same pair.
+            let (rsr, rpr) = if g.theta_r == g.theta_i {
+                (rsi, rpi)
+            } else {
+                at(g.theta_r, &mut last_r)
+            };
 
             let kl = c * (T::cst(1.0) - (rsi + rpi) * 0.5);
             let (ts, tp) = (T::cst(1.0) - rsr, T::cst(1.0) - rpr);

@@ -1,7 +1,7 @@
 //! [`FitProblem`] as the least-squares problem the LM solver sees.
 
 use super::FitProblem;
-use crate::solve::lm::{EvalError, LeastSquaresProblem};
+use crate::solve::lm::{EvalError, JacobianPattern, LeastSquaresProblem};
 
 fn check_finite(what: &'static str, v: &[f64]) -> Result<(), EvalError> {
     match crate::solve::lm::first_non_finite(v) {
@@ -32,5 +32,15 @@ impl LeastSquaresProblem for FitProblem {
     }
     fn param_name(&self, i: usize) -> String {
         self.names()[i].clone()
+    }
+    fn jacobian_pattern(&self) -> Option<JacobianPattern> {
+        let p = FitProblem::jacobian_pattern(self);
+        p.is_sparse(self.n_residuals(), self.n_free())
+            .then(|| p.clone())
+    }
+    fn jacobian_sparse(&self, x: &[f64], r: &mut [f64], vals: &mut [f64]) -> Result<(), EvalError> {
+        self.residuals_jacobian_sparse(x, r, vals)?;
+        check_finite("residual", r)?;
+        check_finite("jacobian", vals)
     }
 }

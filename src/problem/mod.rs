@@ -173,6 +173,8 @@ struct Group {
 pub struct FitProblem {
     model: Arc<dyn Model>,
     obs: Vec<Observation>,
+    /// The Jacobian's sparsity pattern, built on first use.
+    pattern: std::sync::OnceLock<crate::solve::lm::JacobianPattern>,
     /// `obs[i].value` and `1 / obs[i].sigma` as flat columns (the residual loops read only
     /// these; a product is cheaper than a quotient in the samplers' hot loop).
     value: Vec<f64>,
@@ -385,6 +387,7 @@ impl FitProblem {
         Ok(FitProblem {
             model,
             obs,
+            pattern: std::sync::OnceLock::new(),
             value,
             inv_sigma,
             bands,
@@ -623,8 +626,89 @@ impl FitProblem {
                 self.obs.len() * nf
             )));
         }
-        let n_out = self.model.outputs().len();
         jac.iter_mut().for_each(|v| *v = 0.0);
+        self.residuals_jacobian_into(x, r, |i, col, v| jac[i * nf + col] += v)
+    }
+
+    /// The Jacobian's sparsity pattern over the free columns (compressed rows, ascending): a
+    /// row depends on the free parameters and, for per-band parameters, on its own band's
+    /// column only.
+    pub fn jacobian_pattern(&self) -> &crate::solve::lm::JacobianPattern {
+        self.pattern.get_or_init(|| self.build_jacobian_pattern())
+    }
+
+    fn build_jacobian_pattern(&self) -> crate::solve::lm::JacobianPattern {
+        let cols = |gi: usize| -> Vec<usize> {
+            let mut c: Vec<usize> = self
+                .sources
+                .iter()
+                .filter_map(|s| match *s {
+                    Source::Free(c) => Some(c),
+                    Source::PerBand(c) => Some(c + gi),
+                    _ => None,
+                })
+                .collect();
+            c.sort_unstable();
+            c.dedup();
+            c
+        };
+        let per_group: Vec<Vec<usize>> = (0..self.groups.len()).map(cols).collect();
+        let mut row_group = vec![0usize; self.obs.len()];
+        for (gi, g) in self.groups.iter().enumerate() {
+            for &(i, _) in &g.obs {
+                row_group[i] = gi;
+            }
+        }
+        let mut start = Vec::with_capacity(self.obs.len() + 1);
+        let mut out = Vec::new();
+        start.push(0);
+        for &gi in &row_group {
+            out.extend_from_slice(&per_group[gi]);
+            start.push(out.len());
+        }
+        crate::solve::lm::JacobianPattern { start, cols: out }
+    }
+
+    /// Residuals and the Jacobian entries of [`FitProblem::jacobian_pattern`] (`vals` one
+    /// value per entry), by the same passes as [`FitProblem::residuals_jacobian`].
+    ///
+    /// # Errors
+    /// As [`FitProblem::predict`]; a `vals` length that does not match the pattern.
+    pub fn residuals_jacobian_sparse(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        vals: &mut [f64],
+    ) -> Result<(), ModelError> {
+        let pattern = self.jacobian_pattern();
+        self.check_len(x, r.len(), "residuals_jacobian_sparse")?;
+        if vals.len() != pattern.nnz() || pattern.start.len() != self.obs.len() + 1 {
+            return Err(ModelError::Shape(format!(
+                "residuals_jacobian_sparse: {} values for a pattern of {} entries over {} rows                  (need {} rows)",
+                vals.len(),
+                pattern.nnz(),
+                pattern.start.len().saturating_sub(1),
+                self.obs.len()
+            )));
+        }
+        vals.iter_mut().for_each(|v| *v = 0.0);
+        self.residuals_jacobian_into(x, r, |i, col, v| {
+            let (lo, hi) = (pattern.start[i], pattern.start[i + 1]);
+            if let Some(p) = pattern.cols[lo..hi].iter().position(|&c| c == col) {
+                vals[lo + p] += v;
+            }
+        })
+    }
+
+    /// The passes of [`FitProblem::residuals_jacobian`]; each Jacobian contribution
+    /// `(row, free column, value)` goes to `add`.
+    fn residuals_jacobian_into(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        mut add: impl FnMut(usize, usize, f64),
+    ) -> Result<(), ModelError> {
+        let n_out = self.model.outputs().len();
         // One task per (group, pass): the value pass (None) and one dual pass per free model
         // parameter (a tied parameter moves with its target). Tasks are independent and write
         // disjoint rows, so running them on threads gives bit-identical results.
@@ -706,7 +790,7 @@ impl FitProblem {
                     _ => continue,
                 };
                 for &(i, at) in &g.obs {
-                    jac[i * nf + col] += vals[at] * self.inv_sigma[i];
+                    add(i, col, vals[at] * self.inv_sigma[i]);
                 }
             }
         }
@@ -782,5 +866,27 @@ mod tests {
                 );
             }
         }
+        // The sparse form: per row the shared columns and its band's k_l, holding exactly the
+        // dense entries; every entry outside it is zero in the dense Jacobian.
+        let pat = prob.jacobian_pattern().clone();
+        assert_eq!(pat.nnz(), 3 * n);
+        let (mut rs, mut vals) = (vec![0.0; n], vec![0.0; pat.nnz()]);
+        prob.residuals_jacobian_sparse(&x, &mut rs, &mut vals)
+            .unwrap();
+        assert_eq!(rs, r);
+        for i in 0..n {
+            let row = &pat.cols[pat.start[i]..pat.start[i + 1]];
+            let band = i / 20;
+            assert_eq!(row, [0, 1, 2 + band]);
+            for c in 0..5 {
+                match row.iter().position(|&k| k == c) {
+                    Some(t) => assert_eq!(vals[pat.start[i] + t], j[i * 5 + c]),
+                    None => assert_eq!(j[i * 5 + c], 0.0, "row {i} col {c}"),
+                }
+            }
+        }
+        assert!(prob
+            .residuals_jacobian_sparse(&x, &mut rs, &mut vals[1..])
+            .is_err());
     }
 }

@@ -408,7 +408,13 @@ impl Composite {
                 .collect();
             let m = part.model.outputs().len();
             let mut buf = vec![T::cst(0.0); g.len() * m];
-            T::eval_model(part.model.as_ref(), &cp, &g, &mut buf)?;
+            if cp.iter().all(|v| v.eps() == 0.0) {
+                // A part that does not depend on this pass's parameter (the specular part in
+                // a k_L pass, the diffuse part in a σs pass): plain f64, derivative 0.
+                T::eval_const(part.model.as_ref(), &cp, &g, &mut buf)?;
+            } else {
+                T::eval_model(part.model.as_ref(), &cp, &g, &mut buf)?;
+            }
             for (row, chunk) in buf.chunks_exact(m).enumerate() {
                 for (k, &v) in chunk.iter().enumerate() {
                     if let Some(o) = part.out_map[k] {
@@ -429,9 +435,24 @@ trait EvalScalar: Real {
         g: &[Geometry],
         out: &mut [Self],
     ) -> Result<(), ModelError>;
+    /// [`EvalScalar::eval_model`] for parameters without derivative parts: evaluated in f64.
+    fn eval_const(
+        m: &dyn Model,
+        p: &[Self],
+        g: &[Geometry],
+        out: &mut [Self],
+    ) -> Result<(), ModelError>;
 }
 impl EvalScalar for f64 {
     fn eval_model(
+        m: &dyn Model,
+        p: &[f64],
+        g: &[Geometry],
+        out: &mut [f64],
+    ) -> Result<(), ModelError> {
+        m.eval(p, g, out)
+    }
+    fn eval_const(
         m: &dyn Model,
         p: &[f64],
         g: &[Geometry],
@@ -448,6 +469,20 @@ impl EvalScalar for Dual {
         out: &mut [Dual],
     ) -> Result<(), ModelError> {
         m.eval_dual(p, g, out)
+    }
+    fn eval_const(
+        m: &dyn Model,
+        p: &[Dual],
+        g: &[Geometry],
+        out: &mut [Dual],
+    ) -> Result<(), ModelError> {
+        let pf: Vec<f64> = p.iter().map(|v| v.re).collect();
+        let mut of = vec![0.0; out.len()];
+        m.eval(&pf, g, &mut of)?;
+        for (o, v) in out.iter_mut().zip(of) {
+            *o = Dual::new(v, 0.0);
+        }
+        Ok(())
     }
 }
 

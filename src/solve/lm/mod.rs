@@ -52,6 +52,7 @@
 //! assert!((se_b - 0.008021).abs() < 1e-5); // scipy curve_fit: 0.00802071
 //! ```
 
+mod jac;
 mod multistart;
 pub mod nist;
 mod problem;
@@ -67,7 +68,7 @@ mod tests;
 pub use multistart::{
     multi_start, DistinctMinimum, MultiStartReport, MultiStartSettings, StartRun,
 };
-pub use problem::{first_non_finite, Bounds, EvalError, LeastSquaresProblem};
+pub use problem::{first_non_finite, Bounds, EvalError, JacobianPattern, LeastSquaresProblem};
 pub use report::{
     BoundState, ConvergenceCriterion, DirectionTerm, LmReport, MissingStderr, ParamEstimate,
     Termination, UnidentifiableDirection,

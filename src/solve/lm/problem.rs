@@ -63,6 +63,74 @@ pub trait LeastSquaresProblem: Sync {
     fn param_name(&self, i: usize) -> String {
         format!("x{i}")
     }
+
+    /// The Jacobian's sparsity pattern, for problems whose rows each depend on a few of the
+    /// parameters (per-band fits: a row sees its band's parameters and the shared ones). When
+    /// given (and sparse enough, see [`JacobianPattern::is_sparse`]) the solver asks for
+    /// [`LeastSquaresProblem::jacobian_sparse`] instead of the dense Jacobian and keeps every
+    /// product, norm and factorisation in O(nonzeros). The default is `None` (dense).
+    fn jacobian_pattern(&self) -> Option<JacobianPattern> {
+        None
+    }
+
+    /// Residuals into `r` and the Jacobian entries of [`LeastSquaresProblem::jacobian_pattern`]
+    /// into `vals` (row by row, in the pattern's order; entries outside the pattern must be
+    /// zero). Called only when a pattern is given.
+    fn jacobian_sparse(&self, x: &[f64], r: &mut [f64], vals: &mut [f64]) -> Result<(), EvalError> {
+        let _ = (x, r, vals);
+        Err(EvalError::Shape(
+            "jacobian_sparse called on a problem without a Jacobian pattern".into(),
+        ))
+    }
+}
+
+/// Which Jacobian entries can be nonzero, as compressed rows: row `i`'s columns are
+/// `cols[start[i]..start[i + 1]]`, strictly ascending, each `< n_params`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JacobianPattern {
+    /// Row starts into `cols` (length `m + 1`, `start[0] = 0`).
+    pub start: Vec<usize>,
+    /// Column indices.
+    pub cols: Vec<usize>,
+}
+
+impl JacobianPattern {
+    /// Number of structural nonzeros.
+    pub fn nnz(&self) -> usize {
+        self.cols.len()
+    }
+
+    /// True when the pattern is worth using for an `m × n` Jacobian: at most a quarter of the
+    /// entries can be nonzero (denser Jacobians are handled faster as dense matrices).
+    pub fn is_sparse(&self, m: usize, n: usize) -> bool {
+        4 * self.nnz() <= m * n
+    }
+
+    /// Check the shape against `m` rows and `n` columns (a programming error in the problem
+    /// otherwise).
+    pub(crate) fn validate(&self, m: usize, n: usize) -> Result<(), EvalError> {
+        let bad = |what: String| Err(EvalError::Shape(format!("Jacobian pattern: {what}")));
+        if self.start.len() != m + 1 || self.start[0] != 0 || self.start[m] != self.cols.len() {
+            return bad(format!(
+                "{} row starts for {m} rows and {} entries",
+                self.start.len(),
+                self.cols.len()
+            ));
+        }
+        for i in 0..m {
+            let (lo, hi) = (self.start[i], self.start[i + 1]);
+            if lo > hi {
+                return bad(format!("row {i} starts after it ends"));
+            }
+            let row = &self.cols[lo..hi];
+            if row.iter().any(|&c| c >= n) || row.windows(2).any(|w| w[0] >= w[1]) {
+                return bad(format!(
+                    "row {i} has columns {row:?} (need strictly ascending, < {n})"
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Box bounds `lower[i] ≤ x[i] ≤ upper[i]`; `±∞` means unbounded on that side and

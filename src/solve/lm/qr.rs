@@ -1,5 +1,6 @@
 //! Thin QR factorisations of the Jacobian for the trust-region iteration and the covariance.
 
+use super::jac::SparseRows;
 use nalgebra::{DMatrix, DVector};
 
 /// Thin QR of `J`: an upper-triangular `n × n` factor `R` (`RᵀR = JᵀJ`, zero rows where
@@ -65,6 +66,60 @@ pub(crate) fn factor(j: &DMatrix<f64>, f: &DVector<f64>) -> (DMatrix<f64>, DVect
             }
         }
     }
+    givens(n, &start, &idx, &val, f.as_slice(), &order, natural)
+}
+
+/// [`factor`] of a Jacobian held as compressed rows ([`SparseRows`]): the same Givens path,
+/// without ever forming the dense `m × n` matrix (Householder on a dense copy when it is small
+/// or not sparse, as [`factor`] decides).
+pub(crate) fn factor_sparse(j: &SparseRows, f: &DVector<f64>) -> (DMatrix<f64>, DVector<f64>) {
+    let (m, n) = (j.m(), j.n);
+    let mut nnz = vec![0usize; n];
+    for (&c, &v) in j.col.iter().zip(&j.val) {
+        nnz[c] += usize::from(v != 0.0);
+    }
+    let total: usize = nnz.iter().sum();
+    if m < n || 2 * total > m * n || m * n * n < 100_000 {
+        return factor_householder(&j.to_dense(), f);
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by_key(|&c| nnz[c]);
+    let natural = order.iter().enumerate().all(|(k, &c)| k == c);
+    let mut rank = vec![0usize; n];
+    for (k, &c) in order.iter().enumerate() {
+        rank[c] = k;
+    }
+    // Rows in pivot order (sorted by rank within each row; rows are short).
+    let mut idx: Vec<usize> = j.col.iter().map(|&c| rank[c]).collect();
+    let mut val = j.val.clone();
+    if !natural {
+        for i in 0..m {
+            let (lo, hi) = (j.start[i], j.start[i + 1]);
+            for a in lo + 1..hi {
+                let mut b = a;
+                while b > lo && idx[b - 1] > idx[b] {
+                    idx.swap(b - 1, b);
+                    val.swap(b - 1, b);
+                    b -= 1;
+                }
+            }
+        }
+    }
+    givens(n, &j.start, &idx, &val, f.as_slice(), &order, natural)
+}
+
+/// Givens QR over compressed rows whose entries are (pivot index in `order`, value), sorted by
+/// pivot index: `R` in the original column order and `Qᵀf`.
+fn givens(
+    n: usize,
+    start: &[usize],
+    idx: &[usize],
+    val: &[f64],
+    f: &[f64],
+    order: &[usize],
+    natural: bool,
+) -> (DMatrix<f64>, DVector<f64>) {
+    let m = start.len() - 1;
     // R in the permuted order, row-major (row k = pivot k), its right-hand side, whether a row
     // has been placed, and each placed row's pattern (its nonzero columns right of the
     // diagonal, sorted). A rotation touches only the union of the two rows' patterns, so a
@@ -103,7 +158,8 @@ pub(crate) fn factor(j: &DMatrix<f64>, f: &DVector<f64>) -> (DMatrix<f64>, DVect
             // Rotate (row, w) so that w[k] vanishes: [c s; −s c] on (row_k, w).
             let (a, b) = (row[k], w[k]);
             let h = hypot_fast(a, b);
-            let (cs, sn) = (a / h, b / h);
+            let inv = 1.0 / h;
+            let (cs, sn) = (a * inv, b * inv);
             row[k] = h;
             w[k] = 0.0;
             merged.clear();

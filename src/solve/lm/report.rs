@@ -178,7 +178,7 @@ pub(crate) struct FinalState<'a> {
     pub x: Vec<f64>,
     pub names: Vec<String>,
     /// Jacobian of the free parameters, `m × n_free` (None if unavailable).
-    pub jac_free: Option<&'a DMatrix<f64>>,
+    pub jac_free: Option<&'a super::jac::Jac>,
     /// Indices (into `x`) of the free parameters, matching the columns of `jac_free`.
     pub free: &'a [usize],
     /// Bound state per parameter.
@@ -257,26 +257,55 @@ pub(crate) fn analyse(st: FinalState<'_>) -> Uncertainty {
                 missing[*i] = Some(MissingStderr::NoJacobian);
             }
         }
-        Some(jf) if !cols.is_empty() => {
-            let m = jf.nrows();
+        Some(jac) if !cols.is_empty() => {
             let p = cols.len();
-            let mut js = DMatrix::zeros(m.max(p), p);
-            let mut norms = vec![0.0; p];
-            for (c, (k, _)) in cols.iter().enumerate() {
-                let col = jf.column(*k);
-                let nrm = col.norm();
-                norms[c] = nrm;
-                let inv = if nrm > 0.0 { 1.0 / nrm } else { 1.0 };
-                for r in 0..m {
-                    js[(r, c)] = col[r] * inv;
-                }
-            }
+            let all_norms = jac.col_norms();
+            let norms: Vec<f64> = cols.iter().map(|(k, _)| all_norms[*k]).collect();
+            let inv = |c: usize| if norms[c] > 0.0 { 1.0 / norms[c] } else { 1.0 };
             // A tall J D⁻¹ = Q R has the singular values and right vectors of its p × p R:
             // factor first (sparse-aware, see `qr::factor`), then the small SVD.
-            let js = if m >= 2 * p {
-                super::qr::factor(&js, &nalgebra::DVector::zeros(js.nrows())).0
-            } else {
-                js
+            let js = match jac {
+                super::jac::Jac::Sparse(s) if s.m() >= 2 * p => {
+                    // The kept columns, scaled, as compressed rows.
+                    let mut slot = vec![None; s.n];
+                    for (c, (k, _)) in cols.iter().enumerate() {
+                        slot[*k] = Some(c);
+                    }
+                    let mut kept = super::jac::SparseRows {
+                        n: p,
+                        start: Vec::with_capacity(s.m() + 1),
+                        col: Vec::with_capacity(s.col.len()),
+                        val: Vec::with_capacity(s.col.len()),
+                    };
+                    kept.start.push(0);
+                    for i in 0..s.m() {
+                        for t in s.start[i]..s.start[i + 1] {
+                            if let Some(c) = slot[s.col[t]] {
+                                kept.col.push(c);
+                                kept.val.push(s.val[t] * inv(c));
+                            }
+                        }
+                        kept.start.push(kept.col.len());
+                    }
+                    super::qr::factor_sparse(&kept, &nalgebra::DVector::zeros(s.m())).0
+                }
+                _ => {
+                    let jf = jac.to_dense();
+                    let m = jf.nrows();
+                    let mut js = DMatrix::zeros(m.max(p), p);
+                    for (c, (k, _)) in cols.iter().enumerate() {
+                        let col = jf.column(*k);
+                        let sc = inv(c);
+                        for r in 0..m {
+                            js[(r, c)] = col[r] * sc;
+                        }
+                    }
+                    if m >= 2 * p {
+                        super::qr::factor(&js, &nalgebra::DVector::zeros(js.nrows())).0
+                    } else {
+                        js
+                    }
+                }
             };
             let svd = nalgebra::linalg::SVD::try_new(js, false, true, f64::EPSILON, 10_000);
             match svd {

@@ -1054,3 +1054,157 @@ fn unused_parameter_and_underdetermined_problem_do_not_panic() {
     assert!(r.covariance.is_none());
     assert_eq!(r.rank, 1);
 }
+
+/// A per-band problem: band `b` has `per` points `yᵢ = a·exp(−k_b tᵢ) + c·tᵢ` with a shared
+/// amplitude `a` (column 0), a shared slope `c` (last column) and one rate `k_b` per band;
+/// optionally with a sparsity pattern, a malformed one, or a NaN entry in the sparse values.
+struct Bands {
+    bands: usize,
+    per: usize,
+    y: Vec<f64>,
+    sparse: bool,
+    bad_pattern: bool,
+    nan_at: Option<usize>,
+}
+
+impl Bands {
+    fn new(bands: usize, per: usize, sparse: bool) -> Self {
+        let mut rng = Lcg(99);
+        let mut y = Vec::new();
+        for b in 0..bands {
+            let k = 0.3 + 0.05 * b as f64;
+            for i in 0..per {
+                let t = 0.25 * i as f64;
+                y.push(2.0 * (-k * t).exp() + 0.1 * t + 0.01 * (rng.next() - 0.5));
+            }
+        }
+        Bands {
+            bands,
+            per,
+            y,
+            sparse,
+            bad_pattern: false,
+            nan_at: None,
+        }
+    }
+    fn n(&self) -> usize {
+        self.bands + 2
+    }
+    /// (residual, ∂/∂a, ∂/∂k_b, ∂/∂c) of row i.
+    fn row(&self, x: &[f64], i: usize) -> (f64, f64, f64, f64) {
+        let (b, t) = (i / self.per, 0.25 * (i % self.per) as f64);
+        let (a, k, c) = (x[0], x[1 + b], x[self.n() - 1]);
+        let e = (-k * t).exp();
+        (a * e + c * t - self.y[i], e, -a * t * e, t)
+    }
+}
+
+impl LeastSquaresProblem for Bands {
+    fn n_params(&self) -> usize {
+        self.n()
+    }
+    fn n_residuals(&self) -> usize {
+        self.bands * self.per
+    }
+    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), EvalError> {
+        for (i, ri) in r.iter_mut().enumerate() {
+            *ri = self.row(x, i).0;
+        }
+        Ok(())
+    }
+    fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut [f64]) -> Result<(), EvalError> {
+        let n = self.n();
+        j.iter_mut().for_each(|v| *v = 0.0);
+        for (i, ri) in r.iter_mut().enumerate() {
+            let (v, da, dk, dc) = self.row(x, i);
+            *ri = v;
+            j[i * n] = da;
+            j[i * n + 1 + i / self.per] = dk;
+            j[i * n + n - 1] = dc;
+        }
+        Ok(())
+    }
+    fn jacobian_pattern(&self) -> Option<JacobianPattern> {
+        if !self.sparse {
+            return None;
+        }
+        let n = self.n();
+        let mut p = JacobianPattern {
+            start: vec![0],
+            cols: Vec::new(),
+        };
+        for i in 0..self.n_residuals() {
+            p.cols.extend([0, 1 + i / self.per, n - 1]);
+            p.start.push(p.cols.len());
+        }
+        if self.bad_pattern {
+            p.cols.swap(0, 1);
+        }
+        Some(p)
+    }
+    fn jacobian_sparse(&self, x: &[f64], r: &mut [f64], vals: &mut [f64]) -> Result<(), EvalError> {
+        for (i, ri) in r.iter_mut().enumerate() {
+            let (v, da, dk, dc) = self.row(x, i);
+            *ri = v;
+            vals[3 * i..3 * i + 3].copy_from_slice(&[da, dk, dc]);
+        }
+        if let Some(t) = self.nan_at {
+            vals[t] = f64::NAN;
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn sparse_jacobian_path_matches_the_dense_one() {
+    let (bands, per) = (30, 12);
+    let x0: Vec<f64> = std::iter::once(1.0)
+        .chain(std::iter::repeat_n(0.5, bands))
+        .chain(std::iter::once(0.0))
+        .collect();
+    let n = x0.len();
+    let mut b = Bounds::new(vec![0.0; n], vec![10.0; n]);
+    b.lower[n - 1] = -1.0;
+    let dense = solve(&Bands::new(bands, per, false), &x0, &b, &defaults()).unwrap();
+    let sparse = solve(&Bands::new(bands, per, true), &x0, &b, &defaults()).unwrap();
+    assert!(dense.termination.is_success() && sparse.termination.is_success());
+    for (p, q) in dense.params.iter().zip(&sparse.params) {
+        assert!(
+            (p.value - q.value).abs() <= 1e-9 * p.value.abs().max(1.0),
+            "{p:?} {q:?}"
+        );
+        let (se, sq) = (p.stderr.unwrap(), q.stderr.unwrap());
+        assert!((se - sq).abs() <= 1e-6 * se, "{}: {se} vs {sq}", p.name);
+    }
+    assert_eq!(dense.rank, sparse.rank);
+    // A fixed parameter (lower = upper) drops its column from the sparse form.
+    let mut bf = b.clone();
+    bf.lower[3] = 0.5;
+    bf.upper[3] = 0.5;
+    let df = solve(&Bands::new(bands, per, false), &x0, &bf, &defaults()).unwrap();
+    let sf = solve(&Bands::new(bands, per, true), &x0, &bf, &defaults()).unwrap();
+    assert_eq!(sf.params[3].missing, Some(MissingStderr::Fixed));
+    for (p, q) in df.params.iter().zip(&sf.params) {
+        assert!((p.value - q.value).abs() <= 1e-9 * p.value.abs().max(1.0));
+    }
+    // A malformed pattern is refused up front; a NaN entry is a failed evaluation at the start
+    // (reported with its row-major index), not a panic.
+    let mut bad = Bands::new(bands, per, true);
+    bad.bad_pattern = true;
+    assert!(matches!(
+        solve(&bad, &x0, &b, &defaults()),
+        Err(LmError::Problem(_))
+    ));
+    let mut nan = Bands::new(bands, per, true);
+    nan.nan_at = Some(3 * 5 + 1);
+    let rep = solve(&nan, &x0, &b, &defaults()).unwrap();
+    match rep.termination {
+        Termination::EvaluationFailed(msg) => {
+            assert!(
+                msg.contains(&format!("index {}", 5 * n + 1 + 5 / per)),
+                "{msg}"
+            )
+        }
+        t => panic!("expected a failed start, got {t:?}"),
+    }
+}

@@ -34,8 +34,8 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::problem::{first_non_finite, Bounds, EvalError, LeastSquaresProblem};
-use super::qr::factor;
+use super::jac::{Jac, SparseRows};
+use super::problem::{first_non_finite, Bounds, EvalError, JacobianPattern, LeastSquaresProblem};
 use super::report::{analyse, BoundState, ConvergenceCriterion, FinalState, LmReport, Termination};
 use super::settings::LmSettings;
 use super::subproblem::{
@@ -121,6 +121,9 @@ pub enum LmError {
     /// Multi-start with zero starts.
     #[error("multi-start: n_starts must be ≥ 1")]
     NoStarts,
+    /// The problem's Jacobian pattern is malformed (a programming error in the problem).
+    #[error("{0}")]
+    Problem(EvalError),
 }
 
 /// Check lengths, bounds and start; returns the indices of the varied parameters.
@@ -182,13 +185,91 @@ struct Evaluator<'a, P: ?Sized> {
     x_full: Vec<f64>,
     jac_buf: Vec<f64>,
     r_scratch: Vec<f64>,
+    /// The problem's sparsity pattern when it declares a sparse one.
+    sparse: Option<SparseMode>,
     nfev: usize,
     njev: usize,
     n_failed: usize,
     last_error: Option<EvalError>,
 }
 
+/// The Jacobian asked for as pattern entries ([`LeastSquaresProblem::jacobian_sparse`]).
+struct SparseMode {
+    /// The problem's pattern over all parameters.
+    pattern: JacobianPattern,
+    /// Its entries' values, as the problem writes them.
+    vals: Vec<f64>,
+    /// The free-parameter form (fixed parameters' columns dropped), values zero.
+    template: SparseRows,
+    /// For each pattern entry, its slot in `template` (None: a fixed parameter's column);
+    /// empty when every parameter is free (the slots are the entries).
+    keep: Vec<Option<usize>>,
+}
+
+impl SparseMode {
+    /// The sparse mode for `problem` when it declares a pattern that is sparse over the free
+    /// columns (`free` ascending); None otherwise.
+    fn new<P: LeastSquaresProblem + ?Sized>(
+        problem: &P,
+        free: &[usize],
+        m: usize,
+        n_full: usize,
+    ) -> Result<Option<SparseMode>, EvalError> {
+        let Some(pattern) = problem.jacobian_pattern() else {
+            return Ok(None);
+        };
+        pattern.validate(m, n_full)?;
+        let mut slot = vec![None; n_full];
+        for (k, &i) in free.iter().enumerate() {
+            slot[i] = Some(k);
+        }
+        let mut template = SparseRows {
+            n: free.len(),
+            start: Vec::with_capacity(m + 1),
+            col: Vec::new(),
+            val: Vec::new(),
+        };
+        template.start.push(0);
+        let mut keep = Vec::with_capacity(pattern.nnz());
+        for i in 0..m {
+            for &c in &pattern.cols[pattern.start[i]..pattern.start[i + 1]] {
+                keep.push(slot[c].map(|k| {
+                    template.col.push(k);
+                    template.col.len() - 1
+                }));
+            }
+            template.start.push(template.col.len());
+        }
+        if !(JacobianPattern {
+            start: template.start.clone(),
+            cols: template.col.clone(),
+        })
+        .is_sparse(m, free.len())
+        {
+            return Ok(None);
+        }
+        template.val = vec![0.0; template.col.len()];
+        if keep.iter().all(Option::is_some) {
+            keep.clear();
+        }
+        Ok(Some(SparseMode {
+            vals: vec![0.0; pattern.nnz()],
+            pattern,
+            template,
+            keep,
+        }))
+    }
+}
+
 impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
+    /// A zero Jacobian of the form this evaluator fills.
+    fn new_jac(&self) -> Jac {
+        match &self.sparse {
+            Some(s) => Jac::Sparse(s.template.clone()),
+            None => Jac::Dense(DMatrix::zeros(self.m, self.free.len())),
+        }
+    }
+
     fn set_x(&mut self, x: &DVector<f64>) {
         for (k, &i) in self.free.iter().enumerate() {
             self.x_full[i] = x[k];
@@ -221,14 +302,15 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
 
     /// Jacobian of the free parameters at `x` into `jac` (`m × n_free`); the residuals the
     /// problem fills alongside go to `r` when given.
-    fn jacobian(
-        &mut self,
-        x: &DVector<f64>,
-        r: Option<&mut DVector<f64>>,
-        jac: &mut DMatrix<f64>,
-    ) -> bool {
+    fn jacobian(&mut self, x: &DVector<f64>, r: Option<&mut DVector<f64>>, jac: &mut Jac) -> bool {
         self.set_x(x);
         self.njev += 1;
+        if self.sparse.is_some() {
+            return self.jacobian_sparse(r, jac);
+        }
+        let Jac::Dense(jac) = jac else {
+            unreachable!("a dense evaluator fills dense Jacobians (new_jac)")
+        };
         let res = self
             .problem
             .jacobian(&self.x_full, &mut self.r_scratch, &mut self.jac_buf);
@@ -266,6 +348,51 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
                 let dst = &mut jac.column_mut(k);
                 for i in i0..i1 {
                     dst[i] = self.jac_buf[i * nf + j];
+                }
+            }
+        }
+        if let Some(r) = r {
+            r.as_mut_slice().copy_from_slice(&self.r_scratch);
+        }
+        true
+    }
+
+    /// [`Evaluator::jacobian`] through the problem's pattern (x already set).
+    fn jacobian_sparse(&mut self, r: Option<&mut DVector<f64>>, jac: &mut Jac) -> bool {
+        let sp = self.sparse.as_mut().expect("sparse mode");
+        let res = self
+            .problem
+            .jacobian_sparse(&self.x_full, &mut self.r_scratch, &mut sp.vals);
+        if let Err(e) = res {
+            return self.fail(e);
+        }
+        if let Some(i) = first_non_finite(&self.r_scratch) {
+            let v = self.r_scratch[i];
+            return self.fail(EvalError::NonFinite {
+                what: "residual",
+                index: i,
+                value: v,
+            });
+        }
+        if let Some(t) = first_non_finite(&sp.vals) {
+            // Report the row-major index of the entry, as the dense path does.
+            let row = sp.pattern.start.partition_point(|&s| s <= t) - 1;
+            let (index, value) = (row * self.n_full + sp.pattern.cols[t], sp.vals[t]);
+            return self.fail(EvalError::NonFinite {
+                what: "jacobian",
+                index,
+                value,
+            });
+        }
+        let Jac::Sparse(dst) = jac else {
+            unreachable!("a sparse evaluator fills sparse Jacobians (new_jac)")
+        };
+        if sp.keep.is_empty() {
+            dst.val.copy_from_slice(&sp.vals);
+        } else {
+            for (&k, &v) in sp.keep.iter().zip(&sp.vals) {
+                if let Some(k) = k {
+                    dst.val[k] = v;
                 }
             }
         }
@@ -315,10 +442,6 @@ fn in_bounds_strict(x: &DVector<f64>, lower: &[f64], upper: &[f64]) -> bool {
 }
 
 /// Column norms of `J`.
-fn col_norms(j: &DMatrix<f64>) -> DVector<f64> {
-    DVector::from_iterator(j.ncols(), j.column_iter().map(|c| c.norm()))
-}
-
 /// Gradient cosine measure (see [`LmSettings::gtol`]).
 fn gradient_measure(
     g: &DVector<f64>,
@@ -373,14 +496,20 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
     let n = free.len();
     let lb: Vec<f64> = free.iter().map(|&i| bounds.lower[i]).collect();
     let ub: Vec<f64> = free.iter().map(|&i| bounds.upper[i]).collect();
+    let sparse = SparseMode::new(problem, &free, m, n_full).map_err(LmError::Problem)?;
     let mut ev = Evaluator {
         problem,
         m,
         n_full,
         free: &free,
         x_full: x_start.clone(),
-        jac_buf: vec![0.0; m * n_full],
+        jac_buf: if sparse.is_some() {
+            Vec::new()
+        } else {
+            vec![0.0; m * n_full]
+        },
         r_scratch: vec![0.0; m],
+        sparse,
         nfev: 0,
         njev: 0,
         n_failed: 0,
@@ -426,7 +555,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
     let mut x = DVector::from_iterator(n, free.iter().map(|&i| x_start[i]));
     make_strictly_feasible(&mut x, &lb, &ub, 1e-10);
     let mut f = DVector::zeros(m);
-    let mut jac = DMatrix::zeros(m, n);
+    let mut jac = ev.new_jac();
     ev.nfev += 1;
     if !ev.jacobian(&x, Some(&mut f), &mut jac) {
         let msg = ev
@@ -459,13 +588,13 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
     let eps = f64::EPSILON;
     let mut cost = 0.5 * f.norm_squared();
     let mut g = jac.tr_mul(&f);
-    let mut norms = col_norms(&jac);
+    let mut norms = jac.col_norms();
     let mut scale_inv = if settings.jacobian_scaling {
         norms.map(|c| if c > 0.0 { c } else { 1.0 })
     } else {
         DVector::from_element(n, 1.0)
     };
-    let (mut factor_r, mut qtf) = factor(&jac, &f);
+    let (mut factor_r, mut qtf) = jac.factor(&f);
 
     let mut delta = {
         let (v, dv) = coleman_li(&x, &g, &lb, &ub);
@@ -492,7 +621,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
     let mut g_measure;
     let mut f_new = DVector::zeros(m);
     let mut f_aux = DVector::zeros(m);
-    let mut jac_new = DMatrix::zeros(m, n);
+    let mut jac_new = ev.new_jac();
 
     loop {
         let (mut v, dv) = coleman_li(&x, &g, &lb, &ub);
@@ -596,7 +725,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
                     let h = geo.fd_step;
                     let xh = &x + &st.step * h;
                     if ev.residuals(&xh, &mut f_aux) {
-                        let jv = &jac * &st.step;
+                        let jv = jac.mul(&st.step);
                         let rvv = ((&f_aux - &f) / h - jv) * (2.0 / h);
                         let b = d.component_mul(&jac.tr_mul(&rvv));
                         let a_hat = solve_damped(&parts, &b, alpha);
@@ -685,13 +814,13 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
                 std::mem::swap(&mut jac, &mut jac_new);
                 cost = cost_new;
                 g = jac.tr_mul(&f);
-                norms = col_norms(&jac);
+                norms = jac.col_norms();
                 if settings.jacobian_scaling {
                     for j in 0..n {
                         scale_inv[j] = scale_inv[j].max(norms[j]);
                     }
                 }
-                let fr = factor(&jac, &f);
+                let fr = jac.factor(&f);
                 factor_r = fr.0;
                 qtf = fr.1;
             } else {
@@ -744,7 +873,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
         let mut best_gm = g_measure;
         let mut since_best = 0;
         let mut f_try = DVector::zeros(m);
-        let mut jac_try = DMatrix::zeros(m, n);
+        let mut jac_try = ev.new_jac();
         for _ in 0..POLISH_STEPS {
             if ev.nfev >= settings.max_evaluations || since_best >= POLISH_PATIENCE {
                 break;
@@ -769,10 +898,10 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
                 break;
             }
             let g_try = jac_try.tr_mul(&f_try);
-            let norms_try = col_norms(&jac_try);
+            let norms_try = jac_try.col_norms();
             let (v_try, dv_try) = coleman_li(&x_try, &g_try, &lb, &ub);
             let gm_try = gradient_measure(&g_try, &norms_try, f_try.norm(), &v_try, &dv_try);
-            let fr = factor(&jac_try, &f_try);
+            let fr = jac_try.factor(&f_try);
             cur_r = fr.0;
             cur_qtf = fr.1;
             cur_x = x_try.clone();
