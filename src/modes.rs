@@ -31,7 +31,9 @@
 
 use crate::fit::{problem, roles};
 use crate::problem::{FitProblem, Objective, Observation, Role};
-use crate::sample::{SampleError, SampleSpec};
+use crate::sample::{
+    run_tempered, RunSetup, SampleError, SampleSpec, SavedTemperedRun, TemperedChainFiles,
+};
 use crate::solve::lm::{self, LmSettings, MultiStartSettings};
 use crate::solve::mcmc::diagnostics::{integrated_time, quantile};
 use crate::solve::mcmc::{
@@ -177,6 +179,10 @@ pub struct ModesReport {
     pub warnings: Vec<String>,
     /// Wall time (s).
     pub seconds: f64,
+    /// The saved run's step count when this run resumed one.
+    pub resumed_from: Option<u64>,
+    /// Files written (with a chain folder).
+    pub files: Vec<String>,
 }
 
 /// Split `values` into modes (see the module docs): index sets, in increasing value order.
@@ -262,11 +268,18 @@ fn setting(field: &'static str, value: impl ToString, reason: String) -> SampleE
 
 /// Sample the posterior of `model` given `obs` by parallel tempering and report the modes of
 /// `ts.param` (see the module docs). Uses `spec.fit`, `spec.priors`, `spec.walkers`,
-/// `spec.max_steps` (steps), `spec.burn` (default a third of the steps; the ladder adapts
-/// until then) and `spec.seed`; the chain folder and resume are not used.
+/// `spec.max_steps` (steps in all), `spec.burn` (default a third of the steps; the ladder
+/// adapts until then) and `spec.seed`. With `spec.chain_dir` the run is written there as it
+/// goes (the tempered layout of [`crate::sample`]: `chain.csv`, `rungs.csv`, `state.json`,
+/// and `summary.json` at the end); with `spec.resume` the run saved there continues to
+/// `spec.max_steps` steps in all, bit for bit as if never stopped. A resume keeps the saved
+/// run's walkers and burn-in unless they are given, and refuses any difference in the model,
+/// free set, data, priors, bounds, temperatures, walkers, seed or burn-in.
 ///
 /// # Errors
-/// Set-up errors (names, priors, settings; the parameter not free); sampler refusals.
+/// Set-up errors (names, priors, settings; the parameter not free); sampler refusals; chain
+/// folder refusals (an earlier run without resume, a saved run that does not match, a plain
+/// run's folder, no saved state).
 pub fn sample_tempered(
     model: Arc<dyn Model>,
     obs: Vec<Observation>,
@@ -308,7 +321,37 @@ pub fn sample_tempered(
         ));
     }
     let steps = spec.max_steps;
-    let burn = spec.burn.unwrap_or(steps / 3);
+    let saved = match (&spec.chain_dir, spec.resume) {
+        (Some(dir), true) => Some(SavedTemperedRun::read(dir)?),
+        (None, true) => {
+            return Err(setting(
+                "resume",
+                "true",
+                "resuming needs the --chains folder of the earlier run".into(),
+            ))
+        }
+        _ => None,
+    };
+    // A resume keeps the saved burn-in (and walkers) unless they are given.
+    let saved_num = |field: &str| -> Option<u64> {
+        saved
+            .as_ref()
+            .and_then(|r| r.setup_value(field))
+            .and_then(|v| v.parse().ok())
+    };
+    let burn = spec.burn.or_else(|| saved_num("burn")).unwrap_or(steps / 3);
+    if let Some(r) = &saved {
+        if r.step() > steps {
+            return Err(setting(
+                "tempering-steps",
+                steps,
+                format!(
+                    "the saved run has made {} steps already; give at least that many (the total, not the steps to add)",
+                    r.step()
+                ),
+            ));
+        }
+    }
     if steps < 100 || burn + 50 > steps {
         return Err(setting(
             "steps",
@@ -316,7 +359,10 @@ pub fn sample_tempered(
             format!("give at least 100 steps and keep ≥ 50 after the burn-in ({burn})"),
         ));
     }
-    let nw = spec.walkers.unwrap_or((4 * dim).max(16));
+    let nw = spec
+        .walkers
+        .or_else(|| saved_num("walkers").map(|w| w as usize))
+        .unwrap_or((4 * dim).max(16));
     let nw = nw + nw % 2;
     if nw < 2 * dim {
         return Err(setting(
@@ -336,40 +382,6 @@ pub fn sample_tempered(
         .collect();
     let (lo, hi) = (obj.lower().to_vec(), obj.upper().to_vec());
     let ladder = Ladder::geometric(ts.temps, ts.t_max, true)?;
-    let mut rng = rand::rngs::StdRng::seed_from_u64(spec.seed ^ 0x7465_6d70_6572_0001);
-    let initial: Vec<Vec<Vec<f64>>> = ladder
-        .betas()
-        .iter()
-        .map(|&beta| {
-            (0..nw)
-                .map(|_| {
-                    for _ in 0..1000 {
-                        let x: Vec<f64> = (0..dim)
-                            .map(|j| {
-                                let w = hi[j] - lo[j];
-                                let spread = if beta > 0.0 {
-                                    se[j] / beta.sqrt()
-                                } else {
-                                    f64::INFINITY
-                                };
-                                if spread >= 0.25 * w {
-                                    lo[j] + w * rand::Rng::random::<f64>(&mut rng)
-                                } else {
-                                    let z: f64 = StandardNormal.sample(&mut rng);
-                                    (x_hat[j] + spread * z)
-                                        .clamp(lo[j] + 1e-9 * w, hi[j] - 1e-9 * w)
-                                }
-                            })
-                            .collect();
-                        if obj.log_likelihood(&x).is_finite() {
-                            return x;
-                        }
-                    }
-                    x_hat.clone()
-                })
-                .collect()
-        })
-        .collect();
     let cfg = TemperedConfig::default()
         .with_parallelism(Parallelism::Auto)
         .with_adaptation(LadderAdaptation {
@@ -377,8 +389,58 @@ pub fn sample_tempered(
             time: 50.0,
             stop_after: burn,
         });
-    let mut pt = ParallelTempering::new(&obj, cfg, ladder, &initial, spec.seed)?;
-    pt.run_to(steps)?;
+    let run_setup = tempered_setup(model.as_ref(), &obj, &obs, spec, ts, nw, burn);
+    let (mut pt, mut files, resumed_from) = match saved {
+        Some(r) => {
+            let from = r.step();
+            let (files, ckpt) = r.resume(&names, &run_setup, &cfg)?;
+            let pt = ParallelTempering::from_checkpoint(&obj, ckpt)?;
+            (pt, Some(files), Some(from))
+        }
+        None => {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(spec.seed ^ 0x7465_6d70_6572_0001);
+            let initial: Vec<Vec<Vec<f64>>> = ladder
+                .betas()
+                .iter()
+                .map(|&beta| {
+                    (0..nw)
+                        .map(|_| {
+                            for _ in 0..1000 {
+                                let x: Vec<f64> = (0..dim)
+                                    .map(|j| {
+                                        let w = hi[j] - lo[j];
+                                        let spread = if beta > 0.0 {
+                                            se[j] / beta.sqrt()
+                                        } else {
+                                            f64::INFINITY
+                                        };
+                                        if spread >= 0.25 * w {
+                                            lo[j] + w * rand::Rng::random::<f64>(&mut rng)
+                                        } else {
+                                            let z: f64 = StandardNormal.sample(&mut rng);
+                                            (x_hat[j] + spread * z)
+                                                .clamp(lo[j] + 1e-9 * w, hi[j] - 1e-9 * w)
+                                        }
+                                    })
+                                    .collect();
+                                if obj.log_likelihood(&x).is_finite() {
+                                    return x;
+                                }
+                            }
+                            x_hat.clone()
+                        })
+                        .collect()
+                })
+                .collect();
+            let pt = ParallelTempering::new(&obj, cfg, ladder, &initial, spec.seed)?;
+            let files = match &spec.chain_dir {
+                Some(dir) => Some(TemperedChainFiles::create(dir, &names, nw, &run_setup)?),
+                None => None,
+            };
+            (pt, files, None)
+        }
+    };
+    run_tempered(&mut pt, files.as_mut(), steps)?;
     let draws = pt.cold_chain().chain(burn as usize, 1, false)?;
     let (n_rows, n_cols) = (draws.n_rows(), draws.n_cols());
     let mut warnings: Vec<String> = pt
@@ -541,7 +603,7 @@ pub fn sample_tempered(
             quantile(&v, 0.5)
         })
         .collect();
-    Ok(ModesReport {
+    let mut report = ModesReport {
         model: model.id().to_string(),
         param: ts.param.clone(),
         pooled_medians: pooled,
@@ -553,12 +615,102 @@ pub fn sample_tempered(
         walkers: nw,
         betas: pt.state().betas().to_vec(),
         swap_acceptance: pt.swap_acceptance(burn as usize),
-        steps,
+        steps: pt.state().step(),
         burn,
         evaluations: steps * (nw * pt.state().n_temps()) as u64,
         warnings,
         seconds: t0.elapsed().as_secs_f64(),
-    })
+        resumed_from,
+        files: Vec::new(),
+    };
+    if let Some(dir) = &spec.chain_dir {
+        let sp = dir.join("summary.json");
+        report.files = vec![
+            dir.join("chain.csv").display().to_string(),
+            TemperedChainFiles::rungs_path(dir).display().to_string(),
+            dir.join("state.json").display().to_string(),
+            sp.display().to_string(),
+        ];
+        let json = serde_json::to_string_pretty(&report).map_err(|e| SampleError::Chain {
+            path: sp.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        crate::data::write_atomic(&sp, json.as_bytes()).map_err(|e| SampleError::Chain {
+            path: sp.display().to_string(),
+            reason: e.to_string(),
+        })?;
+    }
+    Ok(report)
+}
+
+/// What identifies a tempered run in its chain folder (compared on resume): the model, the
+/// free parameters, a fingerprint of the observations (every geometry, output, value and σ, bit
+/// for bit), the fixed values, the bounds and priors, the ladder (`temps`, `t_max`), walkers,
+/// seed and burn-in (the ladder adapts until then).
+fn tempered_setup(
+    model: &dyn Model,
+    obj: &Objective,
+    obs: &[Observation],
+    spec: &SampleSpec,
+    ts: &TemperSettings,
+    nw: usize,
+    burn: u64,
+) -> RunSetup {
+    // FNV-1a over the observations' bits.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |v: u64| {
+        for b in v.to_le_bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for o in obs {
+        for v in [
+            o.geom.theta_i,
+            o.geom.theta_r,
+            o.geom.phi,
+            o.geom.wavelength_nm,
+            o.value,
+            o.sigma,
+        ] {
+            eat(v.to_bits());
+        }
+        eat(o.output as u64);
+    }
+    let mut fixed: Vec<String> = spec
+        .fit
+        .fixed
+        .iter()
+        .map(|(n, v)| format!("{n}={v:?}"))
+        .collect();
+    fixed.sort();
+    let bounds: Vec<String> = obj
+        .names()
+        .iter()
+        .zip(obj.lower().iter().zip(obj.upper()))
+        .map(|(n, (l, u))| format!("{n}={l:?}:{u:?}"))
+        .collect();
+    let priors: Vec<String> = spec
+        .priors
+        .iter()
+        .map(|(n, p)| format!("{n}={}", serde_json::to_string(p).unwrap_or_default()))
+        .collect();
+    vec![
+        ("model", model.id().to_string()),
+        ("free", obj.names().join(",")),
+        (
+            "dataset",
+            format!("{} observations, fingerprint {h:016x}", obs.len()),
+        ),
+        ("fix", fixed.join(",")),
+        ("bounds", bounds.join(",")),
+        ("prior", priors.join(",")),
+        ("temps", ts.temps.to_string()),
+        ("t_max", format!("{:?}", ts.t_max)),
+        ("walkers", nw.to_string()),
+        ("seed", spec.seed.to_string()),
+        ("burn", burn.to_string()),
+    ]
 }
 
 /// What the extra-data analysis needs from the problem.

@@ -16,6 +16,31 @@
 //! and continues bit for bit as if never stopped (the sampler's resume check recomputes the
 //! saved log densities).
 //!
+//! # Tempered runs on disk
+//! A parallel-tempered run ([`TemperedChainFiles`], [`run_tempered`]; `cuticle sample
+//! --tempering --chains DIR`) writes the same way, with the same cadence:
+//! - `chain.csv` — the β = 1 chain in exactly the layout above (`step,walker,<parameters…>,
+//!   log_posterior`, the log posterior being ln prior + ln L);
+//! - `rungs.csv` — append-only, one row per stored step and rung (coldest first):
+//!   `step,rung,beta,swaps_accepted,log_likelihood_0,…,log_likelihood_{W−1}`: the rung's β
+//!   after the step (the adaptive ladder), the swaps accepted in that step between this rung and
+//!   the next hotter one (empty on the hottest rung) and every walker's ln L — what the evidence
+//!   and the swap statistics are computed from;
+//! - `state.json` — `{"sampler": "parallel_tempering", "setup": [[field, value], …], "config":
+//!   …, "state": …}`: what identifies the run (model, free set, data fingerprint, priors,
+//!   bounds, temperatures, walkers, seed, burn-in; a resume that differs is refused naming the
+//!   field), the sampler settings, and the [`TemperedState`] after the last flushed step — every
+//!   rung's walker positions, ln prior and ln L (bit patterns), the current ladder, acceptance
+//!   and swap counters, the step and the seed. The random streams are keyed by (seed, step,
+//!   rung, walker), so nothing else is needed to continue. Replaced atomically after the two
+//!   CSV files are flushed and synced;
+//! - `summary.json` — the report, at the end.
+//!
+//! Resuming cuts both CSV files back to the state's step and continues to the requested total
+//! number of steps; the chain, the ladder, the swap counts and the evidence then equal an
+//! uninterrupted run's bit for bit. A plain run's `state.json` has no `sampler` key, so each
+//! kind refuses to resume the other.
+//!
 //! # Stopping
 //! The run goes to `max_steps`, or stops earlier once, at a check every [`CHECK_EVERY`] steps,
 //! the steps kept after the default burn-in (2τ, at least 10 % of the run) are more than
@@ -27,12 +52,13 @@ use crate::problem::{Objective, ObjectiveError, Observation, Prior};
 use crate::solve::lm::{BoundState, LmSettings};
 use crate::solve::mcmc::diagnostics::{autocorr_time, quantile, summarize, RHAT_LIMIT};
 use crate::solve::mcmc::{
-    Draws, EnsembleConfig, EnsembleSampler, EnsembleState, McmcError, MoveSet,
+    Draws, EnsembleConfig, EnsembleSampler, EnsembleState, LogPosterior, McmcError, MoveSet,
+    ParallelTempering, TemperedChain, TemperedCheckpoint, TemperedConfig, TemperedState,
 };
 use cuticle_models::model::Model;
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::io::{BufRead, Write};
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -321,18 +347,147 @@ impl ChainFiles {
         Ok(())
     }
 
+    /// Flush the CSV and sync it to disk.
+    fn sync(&mut self) -> Result<(), SampleError> {
+        sync_csv(&mut self.csv, &Self::csv_path(&self.dir))
+    }
+
     /// Flush the CSV, then replace `state.json` (so the state never runs ahead of the chain).
     fn checkpoint(&mut self, state: &EnsembleState) -> Result<(), SampleError> {
-        let p = Self::csv_path(&self.dir);
-        self.csv.flush().map_err(|e| Self::chain_err(&p, e))?;
-        self.csv
-            .get_ref()
-            .sync_data()
-            .map_err(|e| Self::chain_err(&p, e))?;
+        self.sync()?;
         let json =
             serde_json::to_string(state).map_err(|e| McmcError::Serialization(e.to_string()))?;
         write_atomic(&Self::state_path(&self.dir), json.as_bytes())
     }
+}
+
+/// Flush an append-only CSV and sync it to disk (before the state that points into it).
+fn sync_csv(csv: &mut std::io::BufWriter<std::fs::File>, path: &Path) -> Result<(), SampleError> {
+    csv.flush().map_err(|e| ChainFiles::chain_err(path, e))?;
+    csv.get_ref()
+        .sync_data()
+        .map_err(|e| ChainFiles::chain_err(path, e))
+}
+
+/// `state.json` of a folder, or a refusal that says there is no saved run to resume.
+fn read_state_text(dir: &Path) -> Result<String, SampleError> {
+    let sp = ChainFiles::state_path(dir);
+    match std::fs::read_to_string(&sp) {
+        Ok(t) => Ok(t),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(SampleError::Chain {
+            path: sp.display().to_string(),
+            reason: "no saved run to resume (the file is missing); run without --resume to \
+                     start one, or give the --chains folder of the earlier run"
+                .into(),
+        }),
+        Err(e) => Err(ChainFiles::chain_err(&sp, e)),
+    }
+}
+
+/// Whether a `state.json` text is a tempered run's (its `sampler` key).
+fn is_tempered_state(text: &str) -> bool {
+    serde_json::from_str::<serde_json::Value>(text)
+        .ok()
+        .and_then(|v| v.get("sampler").and_then(|s| s.as_str()).map(str::to_owned))
+        .is_some_and(|s| s == TEMPERED_SAMPLER)
+}
+
+/// Keep the first `keep_rows` data rows of the CSV at `path`, whose header must be `header`,
+/// handing each row's fields to `row` (which says what is wrong with a row, if anything), and
+/// rewrite the file atomically with exactly those rows: a run that died after its last
+/// checkpoint leaves whole or torn rows behind, which are dropped.
+fn keep_csv_prefix(
+    path: &Path,
+    header: &str,
+    keep_rows: usize,
+    state_step: u64,
+    mut row: impl FnMut(usize, &[&str]) -> Result<(), String>,
+) -> Result<(), SampleError> {
+    let f = std::fs::File::open(path).map_err(|e| ChainFiles::chain_err(path, e))?;
+    let mut lines = std::io::BufReader::new(f).lines();
+    let found = lines
+        .next()
+        .transpose()
+        .map_err(|e| ChainFiles::chain_err(path, e))?
+        .unwrap_or_default();
+    if found != header {
+        return Err(SampleError::Chain {
+            path: path.display().to_string(),
+            reason: format!("header `{found}` does not match this set-up (`{header}`)"),
+        });
+    }
+    let mut kept = vec![found];
+    for (i, line) in lines.enumerate() {
+        if i >= keep_rows {
+            break;
+        }
+        let line = line.map_err(|e| ChainFiles::chain_err(path, e))?;
+        let fields: Vec<&str> = line.split(',').collect();
+        row(i, &fields).map_err(|what| SampleError::Chain {
+            path: path.display().to_string(),
+            reason: format!("line {}: {what}", i + 2),
+        })?;
+        kept.push(line);
+    }
+    if kept.len() - 1 != keep_rows {
+        return Err(SampleError::Chain {
+            path: path.display().to_string(),
+            reason: format!(
+                "holds {} rows but the saved state is at step {state_step} ({keep_rows} rows); the files do not belong together",
+                kept.len() - 1,
+            ),
+        });
+    }
+    let mut text = kept.join("\n");
+    text.push('\n');
+    write_atomic(path, text.as_bytes())
+}
+
+/// Read the `chain.csv` rows of steps `1..=steps` (positions and log posteriors, step-major)
+/// and cut the file there.
+fn chain_prefix(
+    dir: &Path,
+    names: &[String],
+    nw: usize,
+    steps: u64,
+) -> Result<(Vec<f64>, Vec<f64>), SampleError> {
+    let dim = names.len();
+    let keep_rows = steps as usize * nw;
+    let (mut pos, mut lp) = (
+        Vec::with_capacity(keep_rows * dim),
+        Vec::with_capacity(keep_rows),
+    );
+    let header = format!("step,walker,{},log_posterior", names.join(","));
+    keep_csv_prefix(
+        &ChainFiles::csv_path(dir),
+        &header,
+        keep_rows,
+        steps,
+        |i, f| {
+            if f.len() != dim + 3 {
+                return Err(format!("{} fields, expected {}", f.len(), dim + 3));
+            }
+            let step: u64 = f[0].parse().map_err(|_| "step is not an integer")?;
+            let walker: usize = f[1].parse().map_err(|_| "walker is not an integer")?;
+            if step as usize != i / nw + 1 || walker != i % nw {
+                return Err(format!(
+                    "expected step {} walker {}, found step {step} walker {walker}",
+                    i / nw + 1,
+                    i % nw
+                ));
+            }
+            for v in &f[2..2 + dim] {
+                pos.push(v.parse().map_err(|_| "a parameter value is not a number")?);
+            }
+            lp.push(
+                f[2 + dim]
+                    .parse()
+                    .map_err(|_| "log_posterior is not a number")?,
+            );
+            Ok(())
+        },
+    )?;
+    Ok((pos, lp))
 }
 
 /// [`crate::data::write_atomic`] with the chain-file error.
@@ -347,7 +502,15 @@ fn resume_prefix(
     names: &[String],
 ) -> Result<(EnsembleState, Vec<f64>, Vec<f64>), SampleError> {
     let sp = ChainFiles::state_path(dir);
-    let text = std::fs::read_to_string(&sp).map_err(|e| ChainFiles::chain_err(&sp, e))?;
+    let text = read_state_text(dir)?;
+    if is_tempered_state(&text) {
+        return Err(SampleError::Chain {
+            path: sp.display().to_string(),
+            reason: "holds a parallel-tempered run (cuticle sample --tempering); add --tempering \
+                     to resume it, or give another --chains folder"
+                .into(),
+        });
+    }
     let state: EnsembleState =
         serde_json::from_str(&text).map_err(|e| ChainFiles::chain_err(&sp, e))?;
     let (nw, dim) = (state.n_walkers(), state.dim());
@@ -361,77 +524,419 @@ fn resume_prefix(
             ),
         });
     }
-    let cp = ChainFiles::csv_path(dir);
-    let f = std::fs::File::open(&cp).map_err(|e| ChainFiles::chain_err(&cp, e))?;
-    let mut lines = std::io::BufReader::new(f).lines();
-    let header = lines
-        .next()
-        .transpose()
-        .map_err(|e| ChainFiles::chain_err(&cp, e))?
-        .unwrap_or_default();
-    let want = format!("step,walker,{},log_posterior", names.join(","));
-    if header != want {
-        return Err(SampleError::Chain {
-            path: cp.display().to_string(),
-            reason: format!("header `{header}` does not match this set-up (`{want}`)"),
-        });
-    }
-    let keep_rows = state.step() as usize * nw;
-    let (mut pos, mut lp) = (
-        Vec::with_capacity(keep_rows * dim),
-        Vec::with_capacity(keep_rows),
-    );
-    let mut kept = vec![header];
-    for (i, line) in lines.enumerate() {
-        let line = line.map_err(|e| ChainFiles::chain_err(&cp, e))?;
-        if i >= keep_rows {
-            break;
-        }
-        let bad = |what: &str| SampleError::Chain {
-            path: cp.display().to_string(),
-            reason: format!("line {}: {what}", i + 2),
-        };
-        let f: Vec<&str> = line.split(',').collect();
-        if f.len() != dim + 3 {
-            return Err(bad(&format!("{} fields, expected {}", f.len(), dim + 3)));
-        }
-        let step: u64 = f[0].parse().map_err(|_| bad("step is not an integer"))?;
-        let walker: usize = f[1].parse().map_err(|_| bad("walker is not an integer"))?;
-        if step as usize != i / nw + 1 || walker != i % nw {
-            return Err(bad(&format!(
-                "expected step {} walker {}, found step {step} walker {walker}",
-                i / nw + 1,
-                i % nw
-            )));
-        }
-        for v in &f[2..2 + dim] {
-            pos.push(
-                v.parse()
-                    .map_err(|_| bad("a parameter value is not a number"))?,
-            );
-        }
-        lp.push(
-            f[2 + dim]
-                .parse()
-                .map_err(|_| bad("log_posterior is not a number"))?,
-        );
-        kept.push(line);
-    }
-    if lp.len() != keep_rows {
-        return Err(SampleError::Chain {
-            path: cp.display().to_string(),
-            reason: format!(
-                "holds {} rows but the saved state is at step {} ({} rows); the files do not belong together",
-                lp.len(),
-                state.step(),
-                keep_rows
-            ),
-        });
-    }
-    let mut text = kept.join("\n");
-    text.push('\n');
-    write_atomic(&cp, text.as_bytes())?;
+    let (pos, lp) = chain_prefix(dir, names, nw, state.step())?;
     Ok((state, pos, lp))
+}
+
+/// The `sampler` value in a tempered run's `state.json`.
+pub const TEMPERED_SAMPLER: &str = "parallel_tempering";
+
+/// `state.json` of a tempered run (see the module docs).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct TemperedStateFile {
+    sampler: String,
+    setup: Vec<(String, String)>,
+    config: TemperedConfig,
+    state: TemperedState,
+}
+
+/// What identifies a tempered run: `(field, value)` pairs (field = the option or input it comes
+/// from, e.g. `seed`, `temps`, `dataset`), saved in `state.json` and compared on resume.
+pub type RunSetup = Vec<(&'static str, String)>;
+
+/// A tempered run's chain folder being written (see the module docs): `chain.csv` (β = 1),
+/// `rungs.csv` and `state.json`.
+pub struct TemperedChainFiles {
+    cold: ChainFiles,
+    rungs: std::io::BufWriter<std::fs::File>,
+    setup: Vec<(String, String)>,
+    /// Steps written since the last checkpoint.
+    pending: u64,
+}
+
+impl TemperedChainFiles {
+    /// `rungs.csv` in `dir`.
+    pub fn rungs_path(dir: &Path) -> PathBuf {
+        dir.join("rungs.csv")
+    }
+
+    fn rungs_header(n_walkers: usize) -> String {
+        let mut h = String::from("step,rung,beta,swaps_accepted");
+        for j in 0..n_walkers {
+            h.push_str(&format!(",log_likelihood_{j}"));
+        }
+        h
+    }
+
+    /// A fresh folder for a run of `n_walkers` walkers per rung over the parameters `names`;
+    /// refuses a folder that already holds a run (plain or tempered), naming `--resume`.
+    ///
+    /// # Errors
+    /// [`SampleError::Chain`] for an earlier run or a file that cannot be created.
+    pub fn create(
+        dir: &Path,
+        names: &[String],
+        n_walkers: usize,
+        setup: &RunSetup,
+    ) -> Result<Self, SampleError> {
+        for p in [Self::rungs_path(dir), ChainFiles::state_path(dir)] {
+            if p.exists() {
+                return Err(SampleError::Chain {
+                    path: p.display().to_string(),
+                    reason: "an earlier run is there; pass --resume to continue it or choose \
+                             another --chains folder"
+                        .into(),
+                });
+            }
+        }
+        let cold = ChainFiles::create(dir, names)?;
+        let p = Self::rungs_path(dir);
+        let f = std::fs::File::create(&p).map_err(|e| ChainFiles::chain_err(&p, e))?;
+        let mut rungs = std::io::BufWriter::new(f);
+        writeln!(rungs, "{}", Self::rungs_header(n_walkers))
+            .map_err(|e| ChainFiles::chain_err(&p, e))?;
+        Ok(Self {
+            cold,
+            rungs,
+            setup: owned_setup(setup),
+            pending: 0,
+        })
+    }
+
+    /// Append the last step of `pt` (whose history must hold its β = 1 chain, as every
+    /// history does).
+    ///
+    /// # Errors
+    /// [`SampleError::Chain`] when a file cannot be written; [`SampleError::Mcmc`] for an
+    /// empty history.
+    pub fn write_step<P: LogPosterior>(
+        &mut self,
+        pt: &ParallelTempering<P>,
+    ) -> Result<(), SampleError> {
+        let h = pt.history();
+        let n = h.n_steps();
+        let cold = h.chain(0).ok_or_else(|| {
+            McmcError::Internal("the tempered history holds no β = 1 chain".into())
+        })?;
+        if n == 0 {
+            return Err(McmcError::Internal("no step to write".into()).into());
+        }
+        let s = n - 1;
+        let step = h.start_step() + n as u64;
+        let (pos, lp) = (cold.chain(s, 1, false)?, cold.log_prob(s, 1, false)?);
+        self.cold
+            .write_step(step, pos.as_slice(), lp.as_slice(), cold.dim())?;
+        let (betas, swaps) = (h.betas(s), h.swaps(s));
+        let mut text = String::new();
+        for (t, beta) in betas.iter().enumerate() {
+            text.push_str(&format!("{step},{t},{beta:?},"));
+            if let Some(sw) = swaps.get(t) {
+                text.push_str(&sw.to_string());
+            }
+            for l in h.log_likes(s, t) {
+                text.push_str(&format!(",{l:?}"));
+            }
+            text.push('\n');
+        }
+        let p = Self::rungs_path(&self.cold.dir);
+        self.rungs
+            .write_all(text.as_bytes())
+            .map_err(|e| ChainFiles::chain_err(&p, e))?;
+        self.pending += 1;
+        Ok(())
+    }
+
+    /// Flush and sync both CSV files, then replace `state.json` with the state of `pt`.
+    ///
+    /// # Errors
+    /// [`SampleError::Chain`] when a file cannot be written.
+    pub fn checkpoint<P: LogPosterior>(
+        &mut self,
+        pt: &ParallelTempering<P>,
+    ) -> Result<(), SampleError> {
+        self.cold.sync()?;
+        sync_csv(&mut self.rungs, &Self::rungs_path(&self.cold.dir))?;
+        let file = TemperedStateFile {
+            sampler: TEMPERED_SAMPLER.into(),
+            setup: self.setup.clone(),
+            config: pt.config().clone(),
+            state: pt.state().clone(),
+        };
+        let json =
+            serde_json::to_string(&file).map_err(|e| McmcError::Serialization(e.to_string()))?;
+        write_atomic(&ChainFiles::state_path(&self.cold.dir), json.as_bytes())?;
+        self.pending = 0;
+        Ok(())
+    }
+}
+
+fn owned_setup(setup: &RunSetup) -> Vec<(String, String)> {
+    setup
+        .iter()
+        .map(|(k, v)| ((*k).to_string(), v.clone()))
+        .collect()
+}
+
+/// A tempered run saved in a chain folder, read for resuming.
+#[derive(Clone, Debug)]
+pub struct SavedTemperedRun {
+    dir: PathBuf,
+    file: TemperedStateFile,
+}
+
+impl SavedTemperedRun {
+    /// Read `state.json` of `dir`; refuses a missing state and a plain (non-tempered) run.
+    ///
+    /// # Errors
+    /// [`SampleError::Chain`].
+    pub fn read(dir: &Path) -> Result<Self, SampleError> {
+        let sp = ChainFiles::state_path(dir);
+        let text = read_state_text(dir)?;
+        if !is_tempered_state(&text) {
+            let plain = serde_json::from_str::<EnsembleState>(&text).is_ok();
+            return Err(SampleError::Chain {
+                path: sp.display().to_string(),
+                reason: if plain {
+                    "holds a plain ensemble run (cuticle sample without --tempering); resume it \
+                     without --tempering, or give --tempering another --chains folder"
+                        .into()
+                } else {
+                    "is not the state of a cuticle sampler run; give the --chains folder of the \
+                     earlier run"
+                        .into()
+                },
+            });
+        }
+        let file: TemperedStateFile =
+            serde_json::from_str(&text).map_err(|e| ChainFiles::chain_err(&sp, e))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            file,
+        })
+    }
+
+    /// The saved value of a setup field.
+    pub fn setup_value(&self, field: &str) -> Option<&str> {
+        self.file
+            .setup
+            .iter()
+            .find(|(k, _)| k == field)
+            .map(|(_, v)| v.as_str())
+    }
+
+    /// Steps the saved run has made.
+    pub fn step(&self) -> u64 {
+        self.file.state.step()
+    }
+
+    /// Check the saved run against the requested `setup` and `config` (the parallelism may
+    /// differ: results do not depend on it), cut `chain.csv` and `rungs.csv` back to the saved
+    /// step, and return the folder open for appending with the checkpoint to continue from
+    /// ([`ParallelTempering::from_checkpoint`]).
+    ///
+    /// # Errors
+    /// [`SampleError::Setting`] naming the first setup field or setting that differs, with
+    /// both values; [`SampleError::Chain`] for files that do not fit the state.
+    pub fn resume(
+        self,
+        names: &[String],
+        setup: &RunSetup,
+        config: &TemperedConfig,
+    ) -> Result<(TemperedChainFiles, TemperedCheckpoint), SampleError> {
+        let dir = self.dir.display().to_string();
+        let refuse = |field: &'static str, value: String, saved: &str| SampleError::Setting {
+            field,
+            value,
+            reason: format!(
+                "the run saved in `{dir}` has {saved}; resume with the saved value, or start a \
+                 new run in another --chains folder"
+            ),
+        };
+        for (field, value) in setup {
+            match self.setup_value(field) {
+                Some(saved) if saved == value => {}
+                Some(saved) => return Err(refuse(field, value.clone(), &format!("`{saved}`"))),
+                None => return Err(refuse(field, value.clone(), "no value for it")),
+            }
+        }
+        let saved = &self.file.config;
+        let settings: [(&'static str, String, String); 5] = [
+            (
+                "moves",
+                format!("{:?}", config.moves),
+                format!("{:?}", saved.moves),
+            ),
+            (
+                "adaptation",
+                format!("{:?}", config.adaptation),
+                format!("{:?}", saved.adaptation),
+            ),
+            (
+                "nan_policy",
+                format!("{:?}", config.nan_policy),
+                format!("{:?}", saved.nan_policy),
+            ),
+            (
+                "live_dangerously",
+                config.live_dangerously.to_string(),
+                saved.live_dangerously.to_string(),
+            ),
+            (
+                "store_all_temperatures",
+                config.store_all_temperatures.to_string(),
+                saved.store_all_temperatures.to_string(),
+            ),
+        ];
+        for (field, want, have) in settings {
+            if want != have {
+                return Err(refuse(field, want, &format!("`{have}`")));
+            }
+        }
+        let state = self.file.state;
+        let (k, nw, dim, steps) = (
+            state.n_temps(),
+            state.n_walkers(),
+            state.dim(),
+            state.step(),
+        );
+        if dim != names.len() {
+            return Err(refuse(
+                "free",
+                names.join(","),
+                &format!("{dim} free parameters"),
+            ));
+        }
+        let (cold_pos, cold_lp) = chain_prefix(&self.dir, names, nw, steps)?;
+        let keep_rows = steps as usize * k;
+        let (mut log_likes, mut betas, mut swaps) = (
+            Vec::with_capacity(keep_rows * nw),
+            Vec::with_capacity(keep_rows),
+            Vec::with_capacity(steps as usize * (k - 1)),
+        );
+        let rp = TemperedChainFiles::rungs_path(&self.dir);
+        keep_csv_prefix(
+            &rp,
+            &TemperedChainFiles::rungs_header(nw),
+            keep_rows,
+            steps,
+            |i, f| {
+                if f.len() != nw + 4 {
+                    return Err(format!("{} fields, expected {}", f.len(), nw + 4));
+                }
+                let step: u64 = f[0].parse().map_err(|_| "step is not an integer")?;
+                let rung: usize = f[1].parse().map_err(|_| "rung is not an integer")?;
+                if step as usize != i / k + 1 || rung != i % k {
+                    return Err(format!(
+                        "expected step {} rung {}, found step {step} rung {rung}",
+                        i / k + 1,
+                        i % k
+                    ));
+                }
+                betas.push(f[2].parse().map_err(|_| "beta is not a number")?);
+                match (rung + 1 < k, f[3]) {
+                    (true, v) => swaps.push(
+                        v.parse()
+                            .map_err(|_| "swaps_accepted is not a count (integer ≥ 0)")?,
+                    ),
+                    (false, "") => {}
+                    (false, _) => {
+                        return Err("the hottest rung has no swaps_accepted (leave it empty)".into())
+                    }
+                }
+                for v in &f[4..] {
+                    log_likes.push(
+                        v.parse()
+                            .map_err(|_| "a log_likelihood value is not a number")?,
+                    );
+                }
+                Ok(())
+            },
+        )?;
+        // The last stored step must be the state's (a cheap guard against mixed-up files).
+        if steps > 0 {
+            let s = steps as usize - 1;
+            let same = |a: &[f64], b: &[f64]| {
+                a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+            };
+            let cold_now: Vec<f64> = (0..nw)
+                .flat_map(|j| state.position(0, j).to_vec())
+                .collect();
+            if !same(&betas[s * k..], state.betas())
+                || !same(&log_likes[s * k * nw..], state.log_likes())
+                || !same(&cold_pos[s * nw * dim..], &cold_now)
+            {
+                return Err(SampleError::Chain {
+                    path: rp.display().to_string(),
+                    reason: format!(
+                        "its step {steps} does not match the saved state; the files do not belong together"
+                    ),
+                });
+            }
+        }
+        let history = TemperedChain::from_cold_rows(
+            k, nw, dim, 0, &cold_pos, &cold_lp, log_likes, betas, swaps,
+        )?;
+        let cold = ChainFiles::append(&self.dir)?;
+        let f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&rp)
+            .map_err(|e| ChainFiles::chain_err(&rp, e))?;
+        let files = TemperedChainFiles {
+            cold,
+            rungs: std::io::BufWriter::new(f),
+            setup: self.file.setup,
+            pending: 0,
+        };
+        let checkpoint = TemperedCheckpoint {
+            config: TemperedConfig {
+                parallelism: config.parallelism,
+                ..self.file.config
+            },
+            state,
+            history,
+        };
+        Ok((files, checkpoint))
+    }
+}
+
+/// Run `pt` on until it has made `total_steps` steps in all, appending every step to `files`
+/// (if given), checkpointing every [`FLUSH_EVERY`] steps and after the last one. Returns the
+/// steps made by this call.
+///
+/// # Errors
+/// Sampler errors; [`SampleError::Chain`] when a file cannot be written (the folder then holds
+/// the run up to its last checkpoint, ready for resuming).
+pub fn run_tempered<P: LogPosterior>(
+    pt: &mut ParallelTempering<P>,
+    mut files: Option<&mut TemperedChainFiles>,
+    total_steps: u64,
+) -> Result<u64, SampleError> {
+    let mut io_error: Option<SampleError> = None;
+    let made = pt.run_with(total_steps, |info, s| {
+        if let Some(f) = files.as_deref_mut() {
+            let r = f.write_step(s).and_then(|()| {
+                if info.step % FLUSH_EVERY == 0 {
+                    f.checkpoint(s)
+                } else {
+                    Ok(())
+                }
+            });
+            if let Err(e) = r {
+                io_error = Some(e);
+                return ControlFlow::Break(());
+            }
+        }
+        ControlFlow::Continue(())
+    })?;
+    if let Some(e) = io_error {
+        return Err(e);
+    }
+    if let Some(f) = files {
+        if f.pending > 0 {
+            f.checkpoint(pt)?;
+        }
+    }
+    Ok(made)
 }
 
 /// Sample the posterior of `model` given `obs`.

@@ -273,6 +273,19 @@ pub struct TemperedState {
     accepted: Vec<u64>,
     swaps_accepted: Vec<u64>,
     nan_count: u64,
+    /// The first NaN/+∞ proposal, for the run's warning (absent in states saved before it was
+    /// kept here).
+    #[serde(default)]
+    first_nan: Option<FirstBad>,
+}
+
+/// Where a run met its first NaN/+∞ proposal.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct FirstBad {
+    step: u64,
+    walker: usize,
+    #[serde(with = "f64_bits")]
+    position: Vec<f64>,
 }
 
 impl TemperedState {
@@ -319,6 +332,14 @@ impl TemperedState {
     /// Accepted swaps per adjacent pair (colder index) since the start.
     pub fn swaps_accepted(&self) -> &[u64] {
         &self.swaps_accepted
+    }
+    /// Accepted moves per walker, `[temp][walker]` row-major, since the start.
+    pub fn accepted(&self) -> &[u64] {
+        &self.accepted
+    }
+    /// NaN/+∞ proposals met since the start (rejected under [`NanPolicy::Reject`]).
+    pub fn nan_count(&self) -> u64 {
+        self.nan_count
     }
 }
 
@@ -397,6 +418,75 @@ impl TemperedChain {
     /// Steps the sampler had made before the first stored row.
     pub fn start_step(&self) -> u64 {
         self.start_step
+    }
+    /// Accepted swaps per adjacent pair (colder index) at stored step `s`.
+    ///
+    /// # Panics
+    /// When an index is out of range (as slice indexing does).
+    pub fn swaps(&self, s: usize) -> &[u32] {
+        let k = self.n_temps - 1;
+        &self.swaps[s * k..(s + 1) * k]
+    }
+
+    /// A history that stores the β = 1 chain only, rebuilt from its rows (what a chain folder
+    /// holds, `crate::sample`'s tempered layout): per stored step, `cold_positions` (walkers ×
+    /// dim), `cold_log_probs` (walkers; ln prior + ln L), `log_likes` (temperatures × walkers),
+    /// `betas` (temperatures) and `swaps` (temperatures − 1), all step-major. Together with the
+    /// [`TemperedState`] at its last step this continues a run exactly
+    /// ([`ParallelTempering::from_checkpoint`]).
+    ///
+    /// # Errors
+    /// [`McmcError::StateMismatch`] when a count is zero or the lengths disagree on the number
+    /// of steps.
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_cold_rows(
+        n_temps: usize,
+        n_walkers: usize,
+        dim: usize,
+        start_step: u64,
+        cold_positions: &[f64],
+        cold_log_probs: &[f64],
+        log_likes: Vec<f64>,
+        betas: Vec<f64>,
+        swaps: Vec<u32>,
+    ) -> Result<Self, McmcError> {
+        if n_temps < 2 || n_walkers == 0 || dim == 0 {
+            return Err(McmcError::StateMismatch {
+                reason: format!(
+                    "{n_temps} temperatures × {n_walkers} walkers × {dim} parameters: every count must be ≥ 1 (temperatures ≥ 2)"
+                ),
+            });
+        }
+        let n = betas.len() / n_temps;
+        if betas.len() != n * n_temps
+            || cold_positions.len() != n * n_walkers * dim
+            || cold_log_probs.len() != n * n_walkers
+            || log_likes.len() != n * n_temps * n_walkers
+            || swaps.len() != n * (n_temps - 1)
+        {
+            return Err(McmcError::StateMismatch {
+                reason: format!(
+                    "the stored rows do not agree on the number of steps ({} ladder values for {n_temps} temperatures, {} positions, {} log posteriors, {} log likelihoods, {} swap counts)",
+                    betas.len(),
+                    cold_positions.len(),
+                    cold_log_probs.len(),
+                    log_likes.len(),
+                    swaps.len()
+                ),
+            });
+        }
+        let mut cold = Chain::new(n_walkers, dim, start_step);
+        cold.push(cold_positions, cold_log_probs);
+        Ok(Self {
+            start_step,
+            n_temps,
+            n_walkers,
+            stored_temps: vec![0],
+            chains: vec![cold],
+            log_likes,
+            betas,
+            swaps,
+        })
     }
 }
 
@@ -493,7 +583,6 @@ pub struct ParallelTempering<P: LogPosterior> {
     history: TemperedChain,
     threads: bool,
     scratch: Vec<Scratch>,
-    first_nan: Option<(u64, usize, Vec<f64>)>,
 }
 
 impl<P: LogPosterior> ParallelTempering<P> {
@@ -567,6 +656,7 @@ impl<P: LogPosterior> ParallelTempering<P> {
             accepted: vec![0; k * w],
             swaps_accepted: vec![0; k - 1],
             nan_count: 0,
+            first_nan: None,
         };
         let history = TemperedChain::new(k, w, dim, config.store_all_temperatures, 0);
         Ok(Self::assemble(posterior, config, state, history, per_eval))
@@ -673,7 +763,6 @@ impl<P: LogPosterior> ParallelTempering<P> {
             history,
             threads,
             scratch,
-            first_nan: None,
         }
     }
 
@@ -751,8 +840,12 @@ impl<P: LogPosterior> ParallelTempering<P> {
                 });
             }
             self.state.nan_count += nan_count as u64;
-            if self.first_nan.is_none() {
-                self.first_nan = Some((step, t * w + walker, position));
+            if self.state.first_nan.is_none() {
+                self.state.first_nan = Some(FirstBad {
+                    step,
+                    walker: t * w + walker,
+                    position,
+                });
             }
         }
         let swaps = self.swap(step);
@@ -959,12 +1052,12 @@ impl<P: LogPosterior> ParallelTempering<P> {
         }
         let mut s = diagnostics::summarize_with(&d, &self.acceptance_fraction(0), true);
         s.warnings.extend(self.swap_warnings(discard));
-        if let Some((step, walker, x)) = &self.first_nan {
+        if let Some(b) = &self.state.first_nan {
             s.warnings.push(SamplerWarning::NanProposals {
                 count: self.state.nan_count,
-                first_step: *step,
-                first_walker: *walker,
-                first_position: x.clone(),
+                first_step: b.step,
+                first_walker: b.walker,
+                first_position: b.position.clone(),
             });
         }
         Ok(s)
