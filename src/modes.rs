@@ -953,6 +953,9 @@ impl ModesReport {
             self.evaluations,
             self.seconds
         );
+        if let Some(r) = self.resumed_from {
+            s.push_str(&format!("resumed after step {r} of the saved run\n"));
+        }
         s.push_str(&format!(
             "swap acceptance (cold → hot): {}\n",
             self.swap_acceptance
@@ -1183,5 +1186,149 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("n_w") && e.contains("--free"), "{e}");
+    }
+
+    fn tmp(name: &str) -> std::path::PathBuf {
+        let d = std::env::temp_dir().join(format!(
+            "cuticle-modes-chains-{}-{name}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    fn folder_bytes(dir: &std::path::Path) -> Vec<Vec<u8>> {
+        ["chain.csv", "rungs.csv", "state.json"]
+            .iter()
+            .map(|f| std::fs::read(dir.join(f)).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn tempered_run_continued_from_its_folder_equals_the_uninterrupted_run_and_refuses_a_different_one(
+    ) {
+        let (m, obs, spec) = one_band_setup(&[550.0], 5);
+        let ts = TemperSettings {
+            temps: 4,
+            starts: 2,
+            extra_bands: vec![900.0],
+            extra_angles_deg: vec![75.0],
+            ..TemperSettings::default()
+        };
+        let (da, db) = (tmp("a"), tmp("b"));
+        let run = |dir: &std::path::Path, steps: u64, resume: bool| {
+            let spec = SampleSpec {
+                max_steps: steps,
+                burn: Some(100),
+                walkers: Some(12),
+                chain_dir: Some(dir.to_path_buf()),
+                resume,
+                ..spec.clone()
+            };
+            sample_tempered(m.clone(), obs.clone(), &spec, &ts)
+        };
+        let a = run(&da, 260, false).unwrap();
+        assert_eq!(a.steps, 260);
+        assert_eq!(a.resumed_from, None);
+        assert_eq!(a.files.len(), 4);
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(da.join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(summary["steps"], 260);
+        // 160 steps, then continued to 260: the same run.
+        let first = run(&db, 160, false).unwrap();
+        assert_eq!(first.steps, 160);
+        let b = run(&db, 260, true).unwrap();
+        assert_eq!(b.resumed_from, Some(160));
+        assert_eq!(folder_bytes(&da), folder_bytes(&db));
+        let j = |r: &ModesReport| {
+            serde_json::to_string(&(
+                &r.modes,
+                &r.betas,
+                &r.swap_acceptance,
+                &r.pooled_medians,
+                &r.warnings,
+            ))
+            .unwrap()
+        };
+        assert_eq!(j(&a), j(&b));
+        let before = folder_bytes(&da);
+        // Refusals, each naming the field and the fix; none touches the folder.
+        let e = run(&da, 300, false).unwrap_err().to_string();
+        assert!(e.contains("earlier run") && e.contains("--resume"), "{e}");
+        let e = run(&da, 200, true).unwrap_err().to_string();
+        assert!(
+            e.starts_with("tempering-steps = 200") && e.contains("260"),
+            "{e}"
+        );
+        let other_seed = SampleSpec {
+            max_steps: 300,
+            burn: Some(100),
+            walkers: Some(12),
+            seed: 12,
+            chain_dir: Some(da.clone()),
+            resume: true,
+            ..spec.clone()
+        };
+        let e = sample_tempered(m.clone(), obs.clone(), &other_seed, &ts)
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("seed = 12") && e.contains("`11`"), "{e}");
+        let more_temps = TemperSettings {
+            temps: 5,
+            ..ts.clone()
+        };
+        let same = SampleSpec {
+            max_steps: 300,
+            burn: None,
+            walkers: None,
+            chain_dir: Some(da.clone()),
+            resume: true,
+            ..spec.clone()
+        };
+        let e = sample_tempered(m.clone(), obs.clone(), &same, &more_temps)
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("temps = 5") && e.contains("`4`"), "{e}");
+        let mut other_obs = obs.clone();
+        other_obs[0].value *= 1.0 + 1e-12;
+        let e = sample_tempered(m.clone(), other_obs, &same, &ts)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("dataset = ") && e.contains("fingerprint"),
+            "{e}"
+        );
+        let e = sample_tempered(
+            m.clone(),
+            obs.clone(),
+            &SampleSpec {
+                burn: Some(120),
+                ..same.clone()
+            },
+            &ts,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.starts_with("burn = 120") && e.contains("`100`"), "{e}");
+        assert_eq!(folder_bytes(&da), before);
+        // Walkers and burn-in come from the saved run when not given: this continues it.
+        let c = sample_tempered(m.clone(), obs.clone(), &same, &ts).unwrap();
+        assert_eq!((c.steps, c.walkers, c.burn), (300, 12, 100));
+        // Nothing saved: refused, naming the fix.
+        let e = sample_tempered(
+            m,
+            obs,
+            &SampleSpec {
+                chain_dir: Some(tmp("none")),
+                ..same
+            },
+            &ts,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("no saved run"), "{e}");
+        let _ = std::fs::remove_dir_all(&da);
+        let _ = std::fs::remove_dir_all(&db);
     }
 }

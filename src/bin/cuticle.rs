@@ -217,10 +217,11 @@ enum Cmd {
         /// Seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Folder for chain.csv (append-only), state.json and summary.json.
+        /// Folder for chain.csv (append-only), state.json and summary.json (with --tempering
+        /// also rungs.csv: every rung's ladder, swaps and log likelihoods).
         #[arg(long, value_name = "DIR")]
         chains: Option<PathBuf>,
-        /// Continue the run saved in --chains.
+        /// Continue the run saved in --chains (a tempered one to --tempering-steps in all).
         #[arg(long)]
         resume: bool,
         /// No progress bar.
@@ -1040,7 +1041,12 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 let r = cuticle::modes::sample_tempered(m, obs, &spec, &ts)?;
                 match format {
-                    ListFormat::Text => print!("{}", r.text()),
+                    ListFormat::Text => {
+                        print!("{}", r.text());
+                        for f in &r.files {
+                            println!("  wrote {f}");
+                        }
+                    }
                     ListFormat::Json => println!("{}", serde_json::to_string_pretty(&r)?),
                 }
                 return Ok(());

@@ -8,6 +8,11 @@
 //! `_temperature_swaps`). A rung at β = 0 samples the prior, where multimodal likelihoods pose
 //! no barrier.
 //!
+//! Every random number comes from a stream keyed by (seed, step, rung[, walker]) (the sweeps'
+//! `TAG_STEP`/`TAG_WALKER` keys, the swaps' `TAG_SWAP` key), so a [`TemperedState`] plus the
+//! history continue a run exactly ([`ParallelTempering::from_checkpoint`]); a chain folder
+//! stores both append-only (`crate::sample`, "Tempered runs on disk").
+//!
 //! **Adaptive ladder** (Vousden, Farr & Mandel 2016, eq. 5–8; ptemcee `_get_ladder_adjustment`):
 //! with `S_i = ln(T_i − T_{i−1})`, after each step
 //! `S_i += κ(t) (A_{i−1,i} − A_{i,i+1})`, `κ(t) = lag / (time · (t + lag))`,
