@@ -107,7 +107,47 @@ pub fn surface_reflectance<T: Real>(
         };
         return (T::cst(rs), T::cst(rp));
     }
+    if thickness_nm.re() > 0.0 {
+        return film_memo_dual(n_w, thickness_nm, n_sub, theta, lambda_nm);
+    }
     surface_reflectance_of(n_w, thickness_nm, n_sub, theta, lambda_nm)
+}
+
+/// The film pair with derivative parts, memoised like [`film_memo`] on the exact bits of every
+/// input's value and derivative part: within one dual pass the specular and the diffuse part
+/// of a composite evaluate the same film at the same θi (a pass for n_w or d), so the second
+/// is a hit. Same numbers as computing it (values and derivatives rebuilt exactly).
+fn film_memo_dual<T: Real>(n_w: T, d: T, n_sub: T, theta: T, lambda_nm: f64) -> (T, T) {
+    use crate::memo::SetMemo;
+    if T::from_parts(0.0, 0.0).is_none() {
+        // A scalar the (value, derivative) key does not describe: no memo.
+        return surface_reflectance_of(n_w, d, n_sub, theta, lambda_nm);
+    }
+    use std::cell::RefCell;
+    thread_local! {
+        // Key [0; 9] (d = 0) never occurs here (d > 0), so the initial entries never match.
+        static MEMO: RefCell<SetMemo<9, [f64; 4], 4>> =
+            RefCell::new(SetMemo::new(8, [0; 9], [0.0; 4]));
+    }
+    let key = [
+        n_w.re().to_bits(),
+        n_w.eps().to_bits(),
+        d.re().to_bits(),
+        d.eps().to_bits(),
+        n_sub.re().to_bits(),
+        n_sub.eps().to_bits(),
+        theta.re().to_bits(),
+        theta.eps().to_bits(),
+        lambda_nm.to_bits(),
+    ];
+    let v = MEMO.with(|m| {
+        m.borrow_mut().get_or_insert_with(key, || {
+            let (rs, rp) = surface_reflectance_of(n_w, d, n_sub, theta, lambda_nm);
+            [rs.re(), rs.eps(), rp.re(), rp.eps()]
+        })
+    });
+    let part = |re: f64, eps: f64| T::from_parts(re, eps).unwrap_or_else(|| T::cst(re));
+    (part(v[0], v[1]), part(v[2], v[3]))
 }
 
 /// The film pair (f64) through a small per-thread, 4-way set-associative memo keyed by the exact
@@ -1088,6 +1128,40 @@ mod tests {
             550.0,
         );
         assert!((d.0.re - rs).abs() < 1e-15 && (d.1.re - rp).abs() < 1e-15);
+    }
+
+    #[test]
+    fn surface_film_memo_dual_returns_the_computed_duals_bit_for_bit() {
+        use crate::scalar::Dual;
+        // Passes for n_w, d and θ (different derivative parts of the same values must not
+        // share an entry), more distinct keys than the memo holds, each asked twice.
+        let seeds = [
+            (1.0, 0.0, 0.0),
+            (0.0, 1.0, 0.0),
+            (0.0, 0.0, 1.0),
+            (2.0, 0.0, 0.0),
+        ];
+        for _ in 0..2 {
+            for k in 0..1500 {
+                let x = k as f64;
+                let (e_nw, e_d, e_th) = seeds[k % 4];
+                let (nw, d, ns, th) = (
+                    Dual::new(1.3 + 1e-4 * (x % 300.0), e_nw),
+                    Dual::new(50.0 + x % 700.0, e_d),
+                    Dual::cst(1.415),
+                    Dual::new(1e-3 * (x % 1200.0), e_th),
+                );
+                let wl = 400.0 + x % 7.0;
+                let m = surface_reflectance(nw, d, ns, th, wl);
+                let direct = surface_reflectance_of(nw, d, ns, th, wl);
+                let bits = |a: Dual| (a.re.to_bits(), a.eps.to_bits());
+                assert_eq!(
+                    (bits(m.0), bits(m.1)),
+                    (bits(direct.0), bits(direct.1)),
+                    "key {k}"
+                );
+            }
+        }
     }
 
     #[test]

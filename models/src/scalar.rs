@@ -48,6 +48,14 @@ pub trait Real:
     fn chain_lazy(self, f0: f64, df: impl FnOnce() -> f64) -> Self {
         self.chain(f0, df())
     }
+    /// The scalar with value `re` and derivative part `eps`, for scalars that [`Real::re`] and
+    /// [`Real::eps`] describe completely (`f64`, keeping `re`; [`Dual`]): memoised results are
+    /// rebuilt exactly. `None` (the default) for any other scalar, e.g. a multi-direction dual
+    /// whose `eps()` is only a norm.
+    fn from_parts(re: f64, eps: f64) -> Option<Self> {
+        let _ = (re, eps);
+        None
+    }
 
     /// Square root.
     fn sqrt(self) -> Self {
@@ -169,6 +177,10 @@ impl Real for f64 {
         f0
     }
     #[inline]
+    fn from_parts(re: f64, _eps: f64) -> Option<Self> {
+        Some(re)
+    }
+    #[inline]
     fn sqrt(self) -> Self {
         f64::sqrt(self)
     }
@@ -266,6 +278,10 @@ impl Real for Dual {
         // Avoid 0·∞ = NaN when the derivative part is exactly zero (constant inputs).
         let e = if self.eps == 0.0 { 0.0 } else { df * self.eps };
         Dual::new(f0, e)
+    }
+    #[inline]
+    fn from_parts(re: f64, eps: f64) -> Option<Self> {
+        Some(Dual::new(re, eps))
     }
 }
 
