@@ -13,7 +13,8 @@
 //! Codes are part of the JSON report (`coded_warnings[].code`) and do not change; the messages
 //! may.
 
-use crate::problem::FitProblem;
+use crate::problem::{FitProblem, Observation, Role};
+use rayon::prelude::*;
 use crate::solve::lm::{self, BoundState, LmReport, LmSettings, MissingStderr};
 use serde::Serialize;
 
@@ -200,6 +201,42 @@ fn chi2(prob: &FitProblem, x: &[f64], r: &mut [f64]) -> f64 {
     }
 }
 
+/// The χ² of `prob` at `x` split by band with only the thickness moving: one problem per band
+/// of [`FitProblem::bands`], its observations, `thickness_nm` free (x = [d]) and every other
+/// parameter fixed at its value in that band. `None` when a parameter is tied or a name is not
+/// found (the caller then evaluates the whole problem).
+fn band_problems(prob: &FitProblem, x: &[f64]) -> Option<Vec<FitProblem>> {
+    let model = prob.model();
+    let names = prob.names();
+    let col = |n: &str| names.iter().position(|m| m == n);
+    prob.bands()
+        .iter()
+        .map(|&w| {
+            let mut roles = Vec::with_capacity(model.params().len());
+            for (s, r) in model.params().iter().zip(prob.roles()) {
+                let v = match *r {
+                    Role::Fixed(v) => v,
+                    Role::Free(_) => x[col(s.name)?],
+                    Role::PerBand(_) => x[col(&format!("{}[{w}]", s.name))?],
+                    Role::Tied(_) => return None,
+                };
+                roles.push(if s.name == "thickness_nm" {
+                    Role::Free(v)
+                } else {
+                    Role::Fixed(v)
+                });
+            }
+            let obs: Vec<Observation> = prob
+                .observations()
+                .iter()
+                .filter(|o| o.geom.wavelength_nm == w)
+                .copied()
+                .collect();
+            FitProblem::new(model.clone(), obs, roles).ok()
+        })
+        .collect()
+}
+
 /// Competing thickness optima: a χ² scan over d (others at the fit), its local minima
 /// refined by LM.
 fn thickness_check(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
@@ -220,13 +257,42 @@ fn thickness_check(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
     // (coarser over very wide boxes; LM refines every candidate).
     let step = (lam / (16.0 * nw)).max((hi - lo) / 500.0);
     let n = ((hi - lo) / step).ceil() as usize + 1;
-    let mut r = vec![0.0; prob.n_residuals()];
-    let mut x = rep.x.clone();
+    // Only minima with χ² − χ²_fit < max(χ²_fit, 200) are kept below, so a point's χ² need not
+    // be summed past that: its partial sum is then already too high to be kept, and higher than
+    // any kept neighbour (the test below sees the same order), so the candidates are those of
+    // the full sums. Band by band (one single-parameter problem per band, d moving) the scan
+    // stops early far from the fit — on a 36-band BRF cube most of the 100+ points stop after
+    // a few bands. Points run in parallel (rayon); each is independent.
+    let margin = rep.chi2.max(200.0);
+    let parts = band_problems(prob, &rep.x);
+    let chi2_at = |d: f64| -> f64 {
+        match &parts {
+            Some(ps) => {
+                let mut total = 0.0;
+                for p in ps {
+                    let mut r = vec![0.0; p.n_residuals()];
+                    if p.residuals(&[d], &mut r).is_err() {
+                        return f64::NAN;
+                    }
+                    total += r.iter().map(|v| v * v).sum::<f64>();
+                    if total - rep.chi2 >= margin {
+                        break;
+                    }
+                }
+                total
+            }
+            None => {
+                let mut x = rep.x.clone();
+                x[k] = d;
+                chi2(prob, &x, &mut vec![0.0; prob.n_residuals()])
+            }
+        }
+    };
     let scan: Vec<(f64, f64)> = (0..n)
+        .into_par_iter()
         .map(|i| {
             let d = (lo + step * i as f64).min(hi);
-            x[k] = d;
-            (d, chi2(prob, &x, &mut r))
+            (d, chi2_at(d))
         })
         .collect();
     let d_fit = rep.x[k];
@@ -242,7 +308,7 @@ fn thickness_check(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
         .collect();
     // The scan holds the other parameters, so its χ² bounds the refit's from above: keep the
     // two lowest minima, and only those not hopelessly worse than the fit.
-    cands.retain(|c| c.1 - rep.chi2 < rep.chi2.max(200.0));
+    cands.retain(|c| c.1 - rep.chi2 < margin);
     cands.sort_by(|a, b| a.1.total_cmp(&b.1));
     cands.truncate(2);
     let bounds = lm::Bounds::new(prob.lower().to_vec(), prob.upper().to_vec());

@@ -18,11 +18,87 @@ use crate::fit::{fit_lm, fit_other, FitSpec, FitSummary};
 use crate::recovery::{diffuse_c, simulate_leaf, Species, BANDS};
 use crate::registry::Registry;
 use crate::solve::other::OtherSolver;
-use cuticle_models::model::Model;
+use cuticle_models::model::{Geometry, Model};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+
+/// Model outputs a BRF fit uses: the reduced BRF scan's independent polarimetric set
+/// (`total`, `stokes_q`, `stokes_u` channels of the data layer; SPEC §8 prefers Q and U to Lp).
+pub const BRF_OUTPUTS: [&str; 3] = ["brf", "stokes_q", "stokes_u"];
+
+/// Simulated BRF observations: `model` at `value(name)` (with `k_l` = `c[b]` in band `b`) at
+/// every (θi, θr, φ) of `angles_deg` (degrees) × `bands` (nm), outputs [`BRF_OUTPUTS`], with
+/// seeded Gaussian noise σ_I = `noise_rel`·max(I, 1e-4) and σ_Q = σ_U = √2·σ_I — four polarizer
+/// frames of equal noise σ_L give σ_I = σ_L and σ_Q = σ_U = √2·σ_L (`reduce::radiometry`).
+///
+/// # Errors
+/// A model without those outputs, `c` not one value per band, a model failure (in words).
+pub fn simulate_brf(
+    model: &Arc<dyn Model>,
+    value: &dyn Fn(&str) -> f64,
+    c: &[f64],
+    angles_deg: &[(f64, f64, f64)],
+    bands: &[f64],
+    noise_rel: f64,
+    seed: u64,
+) -> Result<Vec<crate::problem::Observation>, String> {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+    if c.len() != bands.len() {
+        return Err(format!(
+            "{} diffuse coefficients for {} bands: give one per band",
+            c.len(),
+            bands.len()
+        ));
+    }
+    let outs: Vec<&str> = model.outputs().iter().map(|o| o.name).collect();
+    let ks: Vec<usize> = BRF_OUTPUTS
+        .iter()
+        .map(|n| {
+            outs.iter()
+                .position(|o| o == n)
+                .ok_or_else(|| format!("model `{}` has no output `{n}`", model.id()))
+        })
+        .collect::<Result<_, _>>()?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let mut obs = Vec::with_capacity(angles_deg.len() * bands.len() * ks.len());
+    for (b, &wl) in bands.iter().enumerate() {
+        let p: Vec<f64> = model
+            .params()
+            .iter()
+            .map(|s| if s.name == "k_l" { c[b] } else { value(s.name) })
+            .collect();
+        let geoms: Vec<Geometry> = angles_deg
+            .iter()
+            .map(|&(ti, tr, phi)| Geometry::from_deg(ti, tr, phi, wl))
+            .collect();
+        let mut out = vec![0.0; geoms.len() * outs.len()];
+        model
+            .eval(&p, &geoms, &mut out)
+            .map_err(|e| e.to_string())?;
+        for (gi, g) in geoms.iter().enumerate() {
+            let row = &out[gi * outs.len()..(gi + 1) * outs.len()];
+            let sd_i = noise_rel * row[ks[0]].abs().max(1e-4);
+            for (j, &k) in ks.iter().enumerate() {
+                let sd = if j == 0 {
+                    sd_i
+                } else {
+                    std::f64::consts::SQRT_2 * sd_i
+                };
+                let z: f64 = StandardNormal.sample(&mut rng);
+                obs.push(crate::problem::Observation {
+                    geom: *g,
+                    output: k,
+                    value: row[k] + sd * z,
+                    sigma: sd,
+                });
+            }
+        }
+    }
+    Ok(obs)
+}
 
 /// The grid of the study.
 #[derive(Clone, Debug, Serialize)]
