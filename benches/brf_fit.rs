@@ -78,8 +78,10 @@ fn user_spec(names: &[&str]) -> FitSpec {
         ("thickness_nm".into(), 380.0),
         ("k_l".into(), 0.1),
     ];
-    s.bounds
-        .extend([("n_w".into(), 1.3, 1.8), ("thickness_nm".into(), 0.0, 2000.0)]);
+    s.bounds.extend([
+        ("n_w".into(), 1.3, 1.8),
+        ("thickness_nm".into(), 0.0, 2000.0),
+    ]);
     s
 }
 

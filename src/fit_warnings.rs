@@ -9,13 +9,14 @@
 //! | `at_bound` | a parameter ended on a bound | the error bar is one-sided there |
 //! | `unidentifiable_direction` | a singular direction of the scaled Jacobian not involving lc | the data cannot tell those parameters apart |
 //! | `poor_fit` | χ²/dof > 1 + 5·√(2/dof) for the given σ | a local optimum (thick films make n_w and d order-ambiguous, SPEC §7) or a wrong model/noise |
+//! | `ct_ghs_equivalent` | a `leaf_brf_ghs` fit (bare wax) or `leaf_brf_ct` fit whose refit with the other lobe model on the same data is less than [`LOBE_DCHI2`] worse (σs ↔ slope by m = 2σs/lc) | the data do not constrain the lobe's shape — measured only where the plan misses the specular lobe (backscatter azimuths, σs ≲ 20 nm); where the lobe is sampled GHS and Cook–Torrance differ at every roughness (`validation/stability/README.md` item 6) |
 //!
 //! Codes are part of the JSON report (`coded_warnings[].code`) and do not change; the messages
 //! may.
 
 use crate::problem::{FitProblem, Observation, Role};
-use rayon::prelude::*;
 use crate::solve::lm::{self, BoundState, LmReport, LmSettings, MissingStderr};
+use rayon::prelude::*;
 use serde::Serialize;
 
 /// `lc_nm` is not constrained by the data.
@@ -31,6 +32,17 @@ pub const UNIDENTIFIABLE: &str = "unidentifiable_direction";
 
 /// χ²/dof far above 1 for the given σ.
 pub const POOR_FIT: &str = "poor_fit";
+/// The other lobe model (GHS ↔ Cook–Torrance) fits the same BRF data as well.
+pub const CT_GHS_EQUIVALENT: &str = "ct_ghs_equivalent";
+
+/// Δχ² below which the other lobe model counts as fitting as well. Both BRF composites vary
+/// the same number of parameters (σs or the slope, plus the shared ones), so Δχ² = ΔAIC = ΔBIC:
+/// below 10 the evidence for either lobe is at most "strong", not "very strong" (Kass &
+/// Raftery 1995), the same bar as [`MULTIMODAL_DCHI2`].
+pub const LOBE_DCHI2: f64 = 10.0;
+/// lc (nm) of the GHS refit of a Cook–Torrance fit: the thesis value (SPEC §11), as the thesis
+/// fits hold it.
+pub const LOBE_LC_NM: f64 = 1200.0;
 
 /// Δχ² below which another thickness optimum counts as a competing mode (posterior weight
 /// ratio e^{−Δχ²/2} ≳ 0.7 %).
@@ -153,7 +165,141 @@ pub fn diagnose(prob: &FitProblem, rep: &LmReport) -> Vec<FitWarning> {
     if let Some(w) = poor_fit(prob, rep) {
         out.push(w);
     }
+    if let Some(w) = lobe_check(prob, rep) {
+        out.push(w);
+    }
     out
+}
+
+/// `ct_ghs_equivalent`: a `leaf_brf_ghs` fit (bare wax, d held at 0) or a `leaf_brf_ct` fit is
+/// refitted with the other lobe on the same observations — the shared parameters (n_w,
+/// n_w_slope, c(λ)) in the same roles, bounds and starting at the fit's values; σs ↔ slope by
+/// the rms slope of the Gaussian surface m = 2σs/lc (lc from the GHS fit, or [`LOBE_LC_NM`]),
+/// from m (then m/2 and 2m, or the σs equivalents, unless that refit is conclusive) — and raised when its best χ² is less than
+/// [`LOBE_DCHI2`] above the fit's. Fits with a wax film (CT has none) and ties are skipped.
+fn lobe_check(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
+    let model = prob.model();
+    let (other_id, ghs_fit) = match model.id() {
+        "leaf_brf_ghs" => ("leaf_brf_ct", true),
+        "leaf_brf_ct" => ("leaf_brf_ghs", false),
+        _ => return None,
+    };
+    if !rep.chi2.is_finite() {
+        return None;
+    }
+    let names = prob.names();
+    let specs = model.params();
+    let role_of = |n: &str| {
+        specs
+            .iter()
+            .position(|s| s.name == n)
+            .map(|k| prob.roles()[k])
+    };
+    let scalar = |n: &str| -> Option<f64> {
+        match role_of(n)? {
+            Role::Fixed(v) => Some(v),
+            Role::Free(_) => names.iter().position(|m| m == n).map(|i| rep.x[i]),
+            _ => None,
+        }
+    };
+    if ghs_fit && scalar("thickness_nm") != Some(0.0) {
+        return None;
+    }
+    let lc = if ghs_fit {
+        scalar("lc_nm")?
+    } else {
+        LOBE_LC_NM
+    };
+    let (sigma, m) = if ghs_fit {
+        let s = scalar("sigma_nm")?;
+        (s, 2.0 * s / lc)
+    } else {
+        let m = scalar("slope")?;
+        (m * lc / 2.0, m)
+    };
+    let reg = crate::registry::Registry::builtin().ok()?;
+    let other = reg.get(other_id).ok()?;
+    let (lobe, lo, hi, x_lobe) = if ghs_fit {
+        ("slope", 0.01, 2.0, m)
+    } else {
+        ("sigma_nm", 1.0, 2000.0, sigma)
+    };
+    let mut roles = Vec::with_capacity(other.params().len());
+    for s in other.params() {
+        roles.push(match s.name {
+            "n_w" | "n_w_slope" | "k_l" => match role_of(s.name)? {
+                Role::Tied(_) => return None,
+                r => r,
+            },
+            "slope" | "sigma_nm" => Role::Free(x_lobe.clamp(lo, hi)),
+            "lc_nm" => Role::Fixed(lc),
+            "thickness_nm" => Role::Fixed(0.0),
+            "n_sub" => Role::Fixed(1.415),
+            _ => return None,
+        });
+    }
+    let mut op = FitProblem::new(other.clone(), prob.observations().to_vec(), roles).ok()?;
+    op.set_bounds(lobe, lo, hi).ok()?;
+    let onames = op.names().to_vec();
+    let mut x0 = op.start().to_vec();
+    for (j, n) in onames.iter().enumerate() {
+        if let Some(i) = names.iter().position(|m| m == n) {
+            op.set_bounds(n, prob.lower()[i], prob.upper()[i]).ok()?;
+            x0[j] = rep.x[i];
+        }
+    }
+    let k = onames.iter().position(|n| n == lobe)?;
+    let bounds = lm::Bounds::new(op.lower().to_vec(), op.upper().to_vec());
+    let mut best: Option<(f64, f64)> = None;
+    for f in [1.0, 0.5, 2.0] {
+        // Retry from m/2 and 2m only when the refit from m is not already conclusive: within
+        // the threshold (warn) or more than 100× it worse. On the lobe map this agrees with the
+        // 4-start comparison on every leaf (`validation/stability/stability_lobe.csv`).
+        if best.is_some_and(|b| b.0 - rep.chi2 < LOBE_DCHI2 || b.0 - rep.chi2 > 100.0 * LOBE_DCHI2)
+        {
+            break;
+        }
+        let mut x = x0.clone();
+        x[k] = (x_lobe * f).clamp(lo, hi);
+        let Ok(r) = lm::solve(&op, &x, &bounds, &LmSettings::default()) else {
+            continue;
+        };
+        if r.chi2.is_finite() && best.is_none_or(|b| r.chi2 < b.0) {
+            best = Some((r.chi2, r.x[k]));
+        }
+    }
+    let (chi_other, lobe_fit) = best?;
+    let dchi = chi_other - rep.chi2;
+    if dchi >= LOBE_DCHI2 {
+        return None;
+    }
+    let (this, that) = if ghs_fit {
+        ("GHS", "Cook–Torrance")
+    } else {
+        ("Cook–Torrance", "GHS")
+    };
+    let equiv = if ghs_fit {
+        format!("slope = {lobe_fit:.4} (2σs/lc = {m:.4}, the rms slope of this Gaussian surface)")
+    } else {
+        format!(
+            "σs = {lobe_fit:.2} nm at lc = {lc} nm (2σs/lc = {:.4})",
+            2.0 * lobe_fit / lc
+        )
+    };
+    Some(FitWarning {
+        code: CT_GHS_EQUIVALENT,
+        message: format!(
+            "the {that} lobe fits these data as well as the {this} lobe (Δχ² = {dchi:+.2} < \
+             {LOBE_DCHI2}, equal parameter counts; its best {equiv}): the data do not constrain \
+             the shape of the specular lobe, so neither the lobe model nor its roughness \
+             parameter is supported. On the lobe map this happens only where the plan misses \
+             the lobe (backscatter azimuths, smooth surfaces); wherever the forward lobe is \
+             sampled the two differ by Δχ² ≥ 8 per value at 2 % noise \
+             (`validation/stability/README.md` item 6): add geometries near the specular \
+             direction (φ near 180°, θr near θi)"
+        ),
+        params: vec![if ghs_fit { "sigma_nm" } else { "slope" }.into()],
+    })
 }
 
 /// χ²/dof more than 5 standard deviations of the χ² distribution above 1.
@@ -578,6 +724,92 @@ mod tests {
         ];
         let f = fit(obs, &spec);
         assert!(!has(&f, POOR_FIT), "{}", show(&f));
+    }
+
+    /// A bare-wax `leaf_brf_ghs` leaf (σs 5 nm, lc 1200 nm) on the lobe map's angles at
+    /// `BANDS` with 2 % noise, `backscatter` keeping φ ≤ 70° and the total channel only; and the
+    /// spec fitting `lobe` (`sigma_nm` or `slope`), n_w and c(λ).
+    fn brf_setup(backscatter: bool, lobe: &str) -> (Vec<Observation>, FitSpec) {
+        use crate::stability::{lobe_angles_deg, simulate_brf};
+        let reg = Registry::builtin().unwrap();
+        let m = reg.get("leaf_brf_ghs").unwrap();
+        let c = diffuse_c(&reg, &BANDS).unwrap();
+        let truth = |n: &str| match n {
+            "sigma_nm" => 5.0,
+            "lc_nm" => 1200.0,
+            "n_w" => 1.5075,
+            "n_w_slope" => -1.25e-4,
+            "thickness_nm" => 0.0,
+            "n_sub" => 1.415,
+            _ => f64::NAN,
+        };
+        let mut angles = lobe_angles_deg();
+        if backscatter {
+            angles.retain(|a| a.2 <= 70.0);
+        }
+        let mut obs = simulate_brf(&m, &truth, &c, &angles, &BANDS, 0.02, 11).unwrap();
+        if backscatter {
+            obs.retain(|o| o.output == 0); // brf
+        }
+        let mut fixed = vec![("n_w_slope".to_string(), -1.25e-4)];
+        let mut bounds = vec![("n_w".to_string(), 1.3, 1.8)];
+        if lobe == "sigma_nm" {
+            fixed.extend([
+                ("lc_nm".into(), 1200.0),
+                ("thickness_nm".into(), 0.0),
+                ("n_sub".into(), 1.415),
+            ]);
+            bounds.push(("sigma_nm".into(), 1.0, 2000.0));
+        } else {
+            bounds.push(("slope".into(), 0.01, 2.0));
+        }
+        let start = if lobe == "sigma_nm" { 8.0 } else { 0.05 };
+        let spec = FitSpec {
+            free: vec![lobe.into(), "n_w".into()],
+            per_band: vec!["k_l".into()],
+            fixed,
+            start: vec![
+                (lobe.into(), start),
+                ("n_w".into(), 1.5),
+                ("k_l".into(), 0.1),
+            ],
+            bounds,
+        };
+        (obs, spec)
+    }
+
+    #[test]
+    fn warning_ct_ghs_equivalent_where_the_plan_misses_the_lobe_and_not_where_it_samples_it() {
+        let reg = Registry::builtin().unwrap();
+        let ghs = reg.get("leaf_brf_ghs").unwrap();
+        let ct = reg.get("leaf_brf_ct").unwrap();
+        // Backscatter azimuths only, smooth wax: the GHS lobe (width ~ λ/lc around the
+        // specular direction) is not seen, and a Cook–Torrance lobe fits as well — from either
+        // side (lobe map: Δχ² = 0.2 on 360 values).
+        let (obs, spec) = brf_setup(true, "sigma_nm");
+        let f = fit_lm(ghs.clone(), obs.clone(), &spec).unwrap();
+        assert!(has(&f, CT_GHS_EQUIVALENT), "{}", show(&f));
+        let w = f
+            .coded_warnings
+            .iter()
+            .find(|w| w.code == CT_GHS_EQUIVALENT)
+            .unwrap();
+        assert!(
+            w.message.contains("Cook–Torrance lobe fits"),
+            "{}",
+            w.message
+        );
+        let (_, ct_spec) = brf_setup(true, "slope");
+        let f = fit_lm(ct.clone(), obs, &ct_spec).unwrap();
+        assert!(has(&f, CT_GHS_EQUIVALENT), "{}", show(&f));
+        // The same leaf on the whole plan (the forward lobe sampled, total + Q + U): the lobes
+        // differ by Δχ² ~ 7.7e4; silent for both fits.
+        let (obs, spec) = brf_setup(false, "sigma_nm");
+        let f = fit_lm(ghs, obs.clone(), &spec).unwrap();
+        assert!(!has(&f, CT_GHS_EQUIVALENT), "{}", show(&f));
+        let (_, ct_spec) = brf_setup(false, "slope");
+        let f = fit_lm(ct, obs, &ct_spec).unwrap();
+        assert!(!has(&f, CT_GHS_EQUIVALENT), "{}", show(&f));
     }
 
     #[test]

@@ -13,6 +13,16 @@
 //!
 //! A second, smaller map probes lc: the same leaves with lc free as well, fitted by LM from the
 //! truth, recording whether `lc_unidentifiable` fires and lc's relative error.
+//!
+//! A third map ([`LobeGrid`]) asks whether the lobe model matters — "Cook–Torrance ≡ GHS for
+//! rough surfaces": bare-wax BRF leaves under `leaf_brf_ghs` (σs × lc) and `leaf_brf_ct` (facet
+//! slope) on a thesis-like plan ([`lobe_angles_deg`] at four bands, channels total/Q/U, total
+//! only, or the backscatter half only; [`simulate_brf`]) are fitted with both lobe models
+//! through [`crate::compare::compare`] (best of four LM starts each, held-out-geometry
+//! cross-validation); Δχ² between them (equal parameter counts: ΔAIC = ΔBIC) below
+//! [`crate::fit_warnings::LOBE_DCHI2`] marks them indistinguishable, and the row records
+//! whether `ct_ghs_equivalent` fired on the truth's own fit. The fitted Cook–Torrance slope is
+//! set beside the GHS surface's rms slope 2σs/lc.
 
 use crate::fit::{fit_lm, fit_other, FitSpec, FitSummary};
 use crate::recovery::{diffuse_c, simulate_leaf, Species, BANDS};
@@ -116,6 +126,74 @@ pub struct Grid {
     pub methods: Vec<String>,
     /// Seed of the simulated noise.
     pub seed: u64,
+    /// The lobe-model map (GHS vs Cook–Torrance on BRF data); `None` skips it.
+    pub lobe: Option<LobeGrid>,
+}
+
+/// The lobe-model map: BRF leaves under `leaf_brf_ghs` (σs × lc) and under `leaf_brf_ct`
+/// (facet slope), each fitted with both lobe models ([`LOBE_ANGLES_DEG`] × [`BANDS`], channels
+/// total/Q/U, bare wax).
+#[derive(Clone, Debug, Serialize)]
+pub struct LobeGrid {
+    /// True σs of the GHS leaves (nm).
+    pub sigma_nm: Vec<f64>,
+    /// True lc of the GHS leaves (nm; held at the truth in their GHS fit).
+    pub lc_nm: Vec<f64>,
+    /// True rms facet slopes of the Cook–Torrance leaves (their GHS fit holds lc at 1200 nm).
+    pub slope: Vec<f64>,
+    /// Relative noise of the total (σ_Q = σ_U = √2·σ_I).
+    pub noise: f64,
+    /// Cross-validation folds (held-out geometries).
+    pub folds: usize,
+    /// Plans ([`LobePlan`]): which angles and channels the leaves are measured on.
+    pub plans: Vec<LobePlan>,
+}
+
+/// A measurement plan of the lobe map.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum LobePlan {
+    /// [`lobe_angles_deg`] (the lobe and its wings), channels total, Stokes Q and U.
+    Polarized,
+    /// The same angles, total BRF only (the CLI's default channel for BRF data).
+    Total,
+    /// The backscatter half only (φ ≤ 70°: the forward lobe is not sampled), total only.
+    OffLobe,
+}
+
+impl LobePlan {
+    /// Its name in the tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            LobePlan::Polarized => "lobe_iqu",
+            LobePlan::Total => "lobe_total",
+            LobePlan::OffLobe => "backscatter_total",
+        }
+    }
+}
+
+impl LobeGrid {
+    /// The committed map.
+    pub fn full() -> Self {
+        Self {
+            sigma_nm: vec![5.0, 20.0, 50.0, 100.0, 150.0, 250.0, 400.0, 600.0, 1000.0],
+            lc_nm: vec![600.0, 1200.0, 2400.0],
+            slope: vec![0.05, 0.1, 0.2, 0.3, 0.5, 0.8, 1.2],
+            noise: 0.02,
+            folds: 5,
+            plans: vec![LobePlan::Polarized, LobePlan::Total, LobePlan::OffLobe],
+        }
+    }
+    /// Two GHS leaves and one Cook–Torrance leaf, for tests.
+    pub fn quick() -> Self {
+        Self {
+            sigma_nm: vec![20.0, 400.0],
+            lc_nm: vec![1200.0],
+            slope: vec![0.3],
+            noise: 0.02,
+            folds: 3,
+            plans: vec![LobePlan::Polarized, LobePlan::OffLobe],
+        }
+    }
 }
 
 impl Grid {
@@ -134,6 +212,23 @@ impl Grid {
                 "lbfgs/d-fixed".into(),
             ],
             seed,
+            lobe: Some(LobeGrid::full()),
+        }
+    }
+    /// Only the lobe-model map (`cuticle study stability --lobe-only`).
+    pub fn lobe_only(seed: u64, quick: bool) -> Self {
+        Self {
+            sigma_nm: Vec::new(),
+            thickness_nm: Vec::new(),
+            noise: Vec::new(),
+            starts: Vec::new(),
+            methods: Vec::new(),
+            seed,
+            lobe: Some(if quick {
+                LobeGrid::quick()
+            } else {
+                LobeGrid::full()
+            }),
         }
     }
     /// A 2 × 2 × 1 grid with two starts and two methods, for tests.
@@ -145,6 +240,7 @@ impl Grid {
             starts: default_starts().into_iter().take(2).collect(),
             methods: vec!["lm".into(), "lbfgs".into()],
             seed,
+            lobe: Some(LobeGrid::quick()),
         }
     }
 }
@@ -235,6 +331,8 @@ pub struct Stability {
     pub rows: Vec<Row>,
     /// The lc probe.
     pub lc: Vec<LcRow>,
+    /// The lobe-model map (GHS vs Cook–Torrance).
+    pub lobe: Vec<LobeRow>,
     /// Per-method summaries.
     pub cells: Vec<CellSummary>,
     /// Wall time (s).
@@ -345,7 +443,9 @@ fn run_method(
 /// # Errors
 /// A bad grid, I/O, a set-up failure, in words.
 pub fn run(grid: &Grid, out_dir: &Path) -> Result<Stability, String> {
-    if grid.sigma_nm.is_empty() || grid.thickness_nm.is_empty() || grid.noise.is_empty() {
+    let mirror_map =
+        !(grid.sigma_nm.is_empty() || grid.thickness_nm.is_empty() || grid.noise.is_empty());
+    if !mirror_map && grid.lobe.is_none() {
         return Err("empty grid".into());
     }
     let t0 = std::time::Instant::now();
@@ -536,10 +636,15 @@ pub fn run(grid: &Grid, out_dir: &Path) -> Result<Stability, String> {
             }
         }
     }
+    let lobe = match &grid.lobe {
+        Some(g) => run_lobe(&reg, g, grid.seed)?,
+        None => Vec::new(),
+    };
     let mut out = Stability {
         grid: grid.clone(),
         rows,
         lc,
+        lobe,
         cells: summaries,
         seconds: t0.elapsed().as_secs_f64(),
         files: Vec::new(),
@@ -548,7 +653,333 @@ pub fn run(grid: &Grid, out_dir: &Path) -> Result<Stability, String> {
     Ok(out)
 }
 
+/// The angles of the lobe map (degrees): θi {12, 36, 60} × φ {10, 40, …, 160, 180} × the
+/// thesis view zeniths — a thesis-like BRF plan, smaller (210 angles; at four bands and three
+/// channels 2520 values).
+pub fn lobe_angles_deg() -> Vec<(f64, f64, f64)> {
+    let mut a = Vec::new();
+    for ti in [12.0, 36.0, 60.0] {
+        for phi in [10.0, 40.0, 70.0, 100.0, 130.0, 160.0, 180.0] {
+            for tr in crate::ghs_study::THESIS_VIEW_ZENITHS {
+                a.push((ti, tr, phi));
+            }
+        }
+    }
+    a
+}
+
+/// One leaf of the lobe map: the truth, both fits and the verdict.
+#[derive(Clone, Debug, Serialize)]
+pub struct LobeRow {
+    /// The model that made the data (`leaf_brf_ghs` or `leaf_brf_ct`).
+    pub truth: String,
+    /// The plan ([`LobePlan::name`]).
+    pub plan: &'static str,
+    /// True σs (nm; NaN for a Cook–Torrance leaf).
+    pub sigma_true: f64,
+    /// lc (nm): the truth's for a GHS leaf; the GHS fit's held value (1200) otherwise.
+    pub lc: f64,
+    /// True facet slope (NaN for a GHS leaf).
+    pub slope_true: f64,
+    /// Observations.
+    pub n_obs: usize,
+    /// χ² of the GHS fit (σs, n_w, c(λ) free; lc, d = 0 held).
+    pub chi2_ghs: f64,
+    /// χ² of the Cook–Torrance fit (slope, n_w, c(λ) free).
+    pub chi2_ct: f64,
+    /// χ²(other model) − χ²(the truth's model) (= ΔAIC = ΔBIC: equal parameter counts).
+    pub delta_chi2: f64,
+    /// Held-out error ⟨((model − y)/σ)²⟩ of the GHS fit.
+    pub cv_ghs: f64,
+    /// Held-out error of the Cook–Torrance fit.
+    pub cv_ct: f64,
+    /// Paired held-out difference, other − truth's model.
+    pub cv_diff: f64,
+    /// Its standard error.
+    pub cv_diff_se: f64,
+    /// Fitted σs (nm) of the GHS fit.
+    pub sigma_fit: f64,
+    /// Fitted slope of the Cook–Torrance fit.
+    pub slope_fit: f64,
+    /// The GHS surface's rms slope 2σs/lc (σs the truth's for a GHS leaf, the fit's otherwise):
+    /// √2·σs/lc per axis, √2 times that over both axes — the Beckmann m of the
+    /// geometric-optics limit (SPEC §5).
+    pub ghs_rms_slope: f64,
+    /// The relative noise at which Δχ² would fall to [`crate::fit_warnings::LOBE_DCHI2`]
+    /// (Δχ² ∝ 1/σ² at fixed fits): noise·√(|Δχ²|/LOBE_DCHI2).
+    pub noise_equivalent: f64,
+    /// Both fits converged.
+    pub converged: bool,
+    /// |Δχ²| < [`crate::fit_warnings::LOBE_DCHI2`]: the data do not tell the lobes apart.
+    pub equivalent: bool,
+    /// `ct_ghs_equivalent` raised on the fit of the truth's model.
+    pub warned: bool,
+}
+
+fn lobe_candidates(lc_ghs: f64) -> [crate::compare::Candidate; 2] {
+    use crate::compare::Candidate;
+    let common = |free: &str| FitSpec {
+        free: vec![free.into(), "n_w".into()],
+        per_band: vec!["k_l".into()],
+        fixed: vec![("n_w_slope".into(), -1.25e-4)],
+        start: vec![("n_w".into(), 1.5), ("k_l".into(), 0.1)],
+        bounds: vec![("n_w".into(), 1.3, 1.8)],
+    };
+    let mut ghs = common("sigma_nm");
+    ghs.fixed.extend([
+        ("lc_nm".into(), lc_ghs),
+        ("thickness_nm".into(), 0.0),
+        ("n_sub".into(), 1.415),
+    ]);
+    ghs.bounds.push(("sigma_nm".into(), 1.0, 2000.0));
+    let mut ct = common("slope");
+    ct.bounds.push(("slope".into(), 0.01, 2.0));
+    [
+        Candidate {
+            label: "leaf_brf_ghs".into(),
+            model: "leaf_brf_ghs".into(),
+            spec: ghs,
+            multi_start: vec![("sigma_nm".into(), vec![10.0, 40.0, 150.0, 500.0])],
+            ..Default::default()
+        },
+        Candidate {
+            label: "leaf_brf_ct".into(),
+            model: "leaf_brf_ct".into(),
+            spec: ct,
+            multi_start: vec![("slope".into(), vec![0.05, 0.15, 0.4, 1.0])],
+            ..Default::default()
+        },
+    ]
+}
+
+/// Observations as a dataset of one leaf (outputs `brf`, `stokes_q`, `stokes_u` as the
+/// channels total, stokes_q, stokes_u), for [`crate::compare::compare`] and the CLI.
+///
+/// # Errors
+/// An output without a channel, an invalid row (in words).
+pub fn brf_dataset(
+    obs: &[crate::problem::Observation],
+    output_names: &[&str],
+    leaf_id: &str,
+) -> Result<crate::data::Dataset, String> {
+    use crate::data::{Channel, Dataset, Quantity, Row};
+    let mut ds = Dataset::new(Quantity::Brf);
+    for o in obs {
+        let name = output_names.get(o.output).copied().unwrap_or("?");
+        let channel = match name {
+            "brf" => Channel::Total,
+            "stokes_q" => Channel::StokesQ,
+            "stokes_u" => Channel::StokesU,
+            other => return Err(format!("output `{other}` has no BRF channel here")),
+        };
+        ds.push(Row {
+            leaf_id,
+            theta_i_deg: o.geom.theta_i.to_degrees(),
+            theta_r_deg: o.geom.theta_r.to_degrees(),
+            phi_deg: o.geom.phi.to_degrees(),
+            wavelength_nm: o.geom.wavelength_nm,
+            channel,
+            value: o.value,
+            sigma: o.sigma,
+            mode: None,
+        })
+        .map_err(|e| e.to_string())?;
+    }
+    Ok(ds)
+}
+
+/// One leaf of the lobe map.
+fn lobe_leaf(
+    reg: &Registry,
+    c: &[f64],
+    g: &LobeGrid,
+    truth_model: &str,
+    plan: LobePlan,
+    (sigma, lc, slope): (f64, f64, f64),
+    seed: u64,
+) -> Result<LobeRow, String> {
+    let model = reg.get(truth_model).map_err(|e| e.to_string())?;
+    let value = |n: &str| -> f64 {
+        match n {
+            "sigma_nm" => sigma,
+            "lc_nm" => lc,
+            "slope" => slope,
+            "n_w" => 1.5075,
+            "n_w_slope" => -1.25e-4,
+            "thickness_nm" => 0.0,
+            "n_sub" => 1.415,
+            _ => f64::NAN,
+        }
+    };
+    let mut angles = lobe_angles_deg();
+    if plan == LobePlan::OffLobe {
+        angles.retain(|a| a.2 <= 70.0);
+    }
+    let mut obs = simulate_brf(&model, &value, c, &angles, &BANDS, g.noise, seed)?;
+    let outs: Vec<&str> = model.outputs().iter().map(|o| o.name).collect();
+    if plan != LobePlan::Polarized {
+        obs.retain(|o| outs[o.output] == "brf");
+    }
+    let ds = brf_dataset(&obs, &outs, "lobe")?;
+    let cands = lobe_candidates(lc);
+    let settings = crate::compare::CompareSettings {
+        seed,
+        folds: g.folds,
+        evidence: None,
+    };
+    let cmp = crate::compare::compare(reg, &ds, &cands, &settings).map_err(|e| e.to_string())?;
+    let (rg, rc) = (&cmp.rows[0], &cmp.rows[1]);
+    let param = |r: &crate::compare::CompareRow, n: &str| {
+        r.params.iter().find(|p| p.0 == n).map_or(f64::NAN, |p| p.1)
+    };
+    let ghs_truth = truth_model == "leaf_brf_ghs";
+    let (own, other) = if ghs_truth { (rg, rc) } else { (rc, rg) };
+    let cv = |r: &crate::compare::CompareRow| r.cv.as_ref().map_or(f64::NAN, |c| c.mse);
+    let (cv_diff, cv_diff_se) = match (&other.cv, &own.cv) {
+        (Some(a), Some(b)) => crate::compare::paired(&a.per_row, &b.per_row),
+        _ => (f64::NAN, f64::NAN),
+    };
+    let delta = other.chi2 - own.chi2;
+    let sigma_fit = param(rg, "sigma_nm");
+    // The coded warning on the truth's own fit, started at its best optimum.
+    let own_cand = if ghs_truth { &cands[0] } else { &cands[1] };
+    let mut spec = own_cand.spec.clone();
+    let key = if ghs_truth { "sigma_nm" } else { "slope" };
+    spec.start.push((key.into(), param(own, key)));
+    let f = fit_lm(model.clone(), obs.clone(), &spec).map_err(|e| e.to_string())?;
+    Ok(LobeRow {
+        truth: truth_model.into(),
+        plan: plan.name(),
+        sigma_true: if ghs_truth { sigma } else { f64::NAN },
+        lc,
+        slope_true: if ghs_truth { f64::NAN } else { slope },
+        n_obs: obs.len(),
+        chi2_ghs: rg.chi2,
+        chi2_ct: rc.chi2,
+        delta_chi2: delta,
+        cv_ghs: cv(rg),
+        cv_ct: cv(rc),
+        cv_diff,
+        cv_diff_se,
+        sigma_fit,
+        slope_fit: param(rc, "slope"),
+        ghs_rms_slope: 2.0 * if ghs_truth { sigma } else { sigma_fit } / lc,
+        noise_equivalent: g.noise * (delta.abs() / crate::fit_warnings::LOBE_DCHI2).sqrt(),
+        converged: rg.converged && rc.converged,
+        equivalent: delta.abs() < crate::fit_warnings::LOBE_DCHI2,
+        warned: f
+            .coded_warnings
+            .iter()
+            .any(|w| w.code == crate::fit_warnings::CT_GHS_EQUIVALENT),
+    })
+}
+
+/// The lobe-model map: every GHS leaf (σs × lc) and Cook–Torrance leaf (slope), in parallel.
+fn run_lobe(reg: &Registry, g: &LobeGrid, seed: u64) -> Result<Vec<LobeRow>, String> {
+    let c = diffuse_c(reg, &BANDS)?;
+    let mut leaves: Vec<(LobePlan, &str, (f64, f64, f64))> = Vec::new();
+    for &plan in &g.plans {
+        for &lc in &g.lc_nm {
+            for &sig in &g.sigma_nm {
+                leaves.push((plan, "leaf_brf_ghs", (sig, lc, f64::NAN)));
+            }
+        }
+        for &m in &g.slope {
+            leaves.push((plan, "leaf_brf_ct", (f64::NAN, 1200.0, m)));
+        }
+    }
+    // The same noise draw for a leaf on every plan (the seed leaves the plan out).
+    let per_plan = leaves.len() / g.plans.len().max(1);
+    leaves
+        .par_iter()
+        .enumerate()
+        .map(|(i, &(plan, truth, p))| {
+            lobe_leaf(
+                reg,
+                &c,
+                g,
+                truth,
+                plan,
+                p,
+                seed_of(seed, 7, i % per_plan.max(1), 0),
+            )
+        })
+        .collect()
+}
+
 impl Stability {
+    /// The lobe-model map as CSV.
+    pub fn lobe_csv(&self) -> String {
+        let mut s = String::from(
+            "# generated by `cuticle study stability`; do not edit\n\
+             plan,truth,sigma_true_nm,lc_nm,slope_true,n_obs,chi2_ghs,chi2_ct,delta_chi2,cv_ghs,cv_ct,cv_diff,cv_diff_se,sigma_fit_nm,slope_fit,ghs_rms_slope,noise_equivalent,converged,equivalent,ct_ghs_equivalent\n",
+        );
+        for r in &self.lobe {
+            s.push_str(&format!(
+                "{},{},{:?},{:?},{:?},{},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{}\n",
+                r.plan,
+                r.truth,
+                r.sigma_true,
+                r.lc,
+                r.slope_true,
+                r.n_obs,
+                r.chi2_ghs,
+                r.chi2_ct,
+                r.delta_chi2,
+                r.cv_ghs,
+                r.cv_ct,
+                r.cv_diff,
+                r.cv_diff_se,
+                r.sigma_fit,
+                r.slope_fit,
+                r.ghs_rms_slope,
+                r.noise_equivalent,
+                r.converged,
+                r.equivalent,
+                r.warned
+            ));
+        }
+        s
+    }
+
+    /// The lobe-model map for a person.
+    pub fn lobe_text(&self) -> String {
+        if self.lobe.is_empty() {
+            return String::new();
+        }
+        let mut s = format!(
+            "\nlobe model (GHS vs Cook–Torrance on BRF data, {:.1} % noise): Δχ² = χ²(other) − χ²(truth's model), equivalent when |Δχ²| < {}; noise_eq = the noise at which Δχ² would reach it\n",
+            100.0 * self.grid.lobe.as_ref().map_or(f64::NAN, |g| g.noise),
+            crate::fit_warnings::LOBE_DCHI2
+        );
+        s.push_str(&format!(
+            "{:<17} {:<13} {:>6} {:>6} {:>5} {:>5} {:>10} {:>7} {:>8} {:>7} {:>8} {:>9} {:>7} {:>7}  verdict\n",
+            "plan", "truth", "σs nm", "lc nm", "slope", "n", "Δχ²", "Δχ²/n", "noise_eq", "Δcv/se", "σs fit", "slope fit", "2σs/lc", "ratio"
+        ));
+        for r in &self.lobe {
+            s.push_str(&format!(
+                "{:<17} {:<13} {:>6} {:>6} {:>5} {:>5} {:>10.1} {:>7.3} {:>8.3} {:>7.2} {:>8.2} {:>9.4} {:>7.4} {:>7.3}  {}{}\n",
+                r.plan,
+                r.truth,
+                r.sigma_true,
+                r.lc,
+                r.slope_true,
+                r.n_obs,
+                r.delta_chi2,
+                r.delta_chi2 / r.n_obs as f64,
+                r.noise_equivalent,
+                r.cv_diff / r.cv_diff_se,
+                r.sigma_fit,
+                r.slope_fit,
+                r.ghs_rms_slope,
+                r.slope_fit / r.ghs_rms_slope,
+                if r.equivalent { "equivalent" } else { "distinct" },
+                if r.warned { " [warned]" } else { "" }
+            ));
+        }
+        s
+    }
+
     /// Every fit as CSV.
     pub fn csv(&self) -> String {
         let mut s = String::from(
@@ -718,18 +1149,28 @@ impl Stability {
                 sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN)
             ));
         }
-        s.push_str("\nwarnings at the reference optimum:\n");
-        s.push_str(&self.warning_map());
+        if !self.rows.is_empty() {
+            s.push_str("\nwarnings at the reference optimum:\n");
+            s.push_str(&self.warning_map());
+        }
+        s.push_str(&self.lobe_text());
         s
     }
 
     fn write(&self, dir: &Path) -> Result<Vec<String>, String> {
         let mut files: Vec<PathBuf> = Vec::new();
-        for (name, text) in [
-            ("stability.csv", self.csv()),
-            ("stability_cells.csv", self.cells_csv()),
-            ("stability_lc.csv", self.lc_csv()),
-        ] {
+        let mut tables = Vec::new();
+        if !self.rows.is_empty() {
+            tables.extend([
+                ("stability.csv", self.csv()),
+                ("stability_cells.csv", self.cells_csv()),
+                ("stability_lc.csv", self.lc_csv()),
+            ]);
+        }
+        if !self.lobe.is_empty() {
+            tables.push(("stability_lobe.csv", self.lobe_csv()));
+        }
+        for (name, text) in tables {
             let p = dir.join(name);
             crate::data::write_atomic(&p, text.as_bytes())
                 .map_err(|e| format!("`{}`: {e}", p.display()))?;
@@ -793,6 +1234,67 @@ impl Stability {
                 let stem = dir.join(format!("stability_{name}_sigma_bias"));
                 files.extend(heatmap(&stem, &b).map_err(|e| e.to_string())?);
             }
+            for plan in g
+                .lobe
+                .iter()
+                .flat_map(|lg| lg.plans.iter().map(move |p| (lg, *p)))
+            {
+                let (lg, plan) = plan;
+                let rows: Vec<&LobeRow> =
+                    self.lobe.iter().filter(|r| r.plan == plan.name()).collect();
+                // log10 |Δχ²|: below log10(LOBE_DCHI2) = 1 the lobes are indistinguishable.
+                let lg10 = |v: f64| v.abs().max(1e-2).log10();
+                let mut y_ticks: Vec<String> = lg.lc_nm.iter().map(|v| format!("lc {v}")).collect();
+                let mut values: Vec<Vec<f64>> = lg
+                    .lc_nm
+                    .iter()
+                    .map(|&lc| {
+                        lg.sigma_nm
+                            .iter()
+                            .map(|&sig| {
+                                rows.iter()
+                                    .find(|r| r.sigma_true == sig && r.lc == lc)
+                                    .map_or(f64::NAN, |r| lg10(r.delta_chi2))
+                            })
+                            .collect()
+                    })
+                    .collect();
+                // The Cook–Torrance leaves as a last row, placed under the σs whose 2σs/lc
+                // (lc 1200 nm) is nearest their slope.
+                y_ticks.push("CT truth".into());
+                values.push(
+                    lg.sigma_nm
+                        .iter()
+                        .map(|&sig| {
+                            rows.iter()
+                                .filter(|r| r.truth == "leaf_brf_ct")
+                                .find(|r| {
+                                    let s_eq = r.slope_true * 600.0;
+                                    lg.sigma_nm.iter().copied().min_by(|a, b| {
+                                        (a - s_eq).abs().total_cmp(&(b - s_eq).abs())
+                                    }) == Some(sig)
+                                })
+                                .map_or(f64::NAN, |r| lg10(r.delta_chi2))
+                        })
+                        .collect(),
+                );
+                let h = HeatMap {
+                    title: format!(
+                        "{}: log10 |Δχ²| between the GHS and Cook–Torrance fits (< 1: equivalent)",
+                        plan.name()
+                    ),
+                    x_label: "true σs (nm); CT row: slope·600 nm nearest".into(),
+                    y_label: "GHS truth lc (nm) / Cook–Torrance truth".into(),
+                    x_ticks: lg.sigma_nm.iter().map(|v| format!("{v}")).collect(),
+                    y_ticks,
+                    values,
+                    range: (-1.0, 5.0),
+                    diverging: false,
+                    decimals: 1,
+                };
+                let stem = dir.join(format!("stability_lobe_{}_delta_chi2", plan.name()));
+                files.extend(heatmap(&stem, &h).map_err(|e| e.to_string())?);
+            }
         }
         Ok(files.iter().map(|p| p.display().to_string()).collect())
     }
@@ -817,6 +1319,18 @@ mod tests {
             .files
             .iter()
             .any(|f| f.ends_with("stability_lm_convergence.png")));
+        // The lobe map: 2 plans × (2 GHS leaves + 1 Cook–Torrance leaf); where the plan samples
+        // the lobe (total + Q + U) the two lobe models are told apart at every roughness, and
+        // the warning agrees with the comparison on every leaf.
+        assert_eq!(r.lobe.len(), 6);
+        for l in &r.lobe {
+            assert!(l.converged, "{l:?}");
+            assert_eq!(l.warned, l.equivalent, "{l:?}");
+            if l.plan == LobePlan::Polarized.name() {
+                assert!(!l.equivalent && l.delta_chi2 > 1e3, "{l:?}");
+            }
+        }
+        assert!(r.files.iter().any(|f| f.ends_with("stability_lobe.csv")));
         // LM from 20 % off the truth reaches the truth's optimum everywhere on this grid.
         for row in r
             .rows

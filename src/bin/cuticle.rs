@@ -460,6 +460,9 @@ enum StudyCmd {
         /// A 2 × 2 grid, two starts, LM and L-BFGS (seconds).
         #[arg(long)]
         quick: bool,
+        /// Only the lobe-model map (GHS vs Cook–Torrance on BRF data; stability_lobe.csv).
+        #[arg(long)]
+        lobe_only: bool,
         /// Seed of the simulated noise.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -1225,9 +1228,17 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Cmd::Study {
-            what: StudyCmd::Stability { out, quick, seed },
+            what:
+                StudyCmd::Stability {
+                    out,
+                    quick,
+                    lobe_only,
+                    seed,
+                },
         } => {
-            let grid = if quick {
+            let grid = if lobe_only {
+                cuticle::stability::Grid::lobe_only(seed, quick)
+            } else if quick {
                 cuticle::stability::Grid::quick(seed)
             } else {
                 cuticle::stability::Grid::full(seed)
