@@ -17,16 +17,17 @@
 //! the solver's own time (`FitSummary::seconds`) is printed beside it.
 //!
 //! Run: `cargo bench --bench brf_fit` (options after `--`: `--threads 1,2`, `--repeats 2`,
+//! `--bare` for the same leaf without its film, d held at 0 — the fit then also runs the
+//! `ct_ghs_equivalent` refit with `leaf_brf_ct` —,
 //! `--csv PATH` to also write the simulated cube as a data-layer CSV for
 //! `cuticle fit PATH --model leaf_brf_ghs …`, printed with the flags that give the same fit).
 
-use cuticle::data::{Channel, Dataset, Quantity, Row};
 use cuticle::fit::{fit_lm, FitSpec};
 use cuticle::ghs_study::thesis_cube;
 use cuticle::problem::Observation;
 use cuticle::recovery::{diffuse_c, thesis_fit_spec, SPECIES};
 use cuticle::registry::Registry;
-use cuticle::stability::simulate_brf;
+use cuticle::stability::{brf_dataset, simulate_brf};
 use std::time::Instant;
 
 /// Process CPU time (s), all threads.
@@ -53,12 +54,14 @@ fn arg(args: &[String], name: &str) -> Option<String> {
         .and_then(|i| args.get(i + 1).cloned())
 }
 
-/// The coffee leaf's parameter values (SPEC §11; thesis wax index law).
-fn truth(name: &str) -> f64 {
+/// The coffee leaf's parameter values (SPEC §11; thesis wax index law); `bare`: without its
+/// wax film.
+fn truth(name: &str, bare: bool) -> f64 {
     let coffee = SPECIES[0];
     match name {
         "sigma_nm" => coffee.sigma_mean,
         "lc_nm" => 1200.0,
+        "thickness_nm" if bare => 0.0,
         "thickness_nm" => coffee.thickness_nm,
         "n_w" => 1.5075,
         "n_w_slope" => -1.25e-4,
@@ -67,46 +70,29 @@ fn truth(name: &str) -> f64 {
     }
 }
 
-/// The thesis fit set-up with n_w and d freed as well (what a user fits on a BRF scan).
-fn user_spec(names: &[&str]) -> FitSpec {
-    let mut s = thesis_fit_spec(names, truth);
-    s.fixed.retain(|(n, _)| n != "n_w" && n != "thickness_nm");
-    s.free.extend(["n_w".into(), "thickness_nm".into()]);
+/// The thesis fit set-up with n_w and d freed as well (what a user fits on a BRF scan); `bare`:
+/// d held at 0 (a leaf without a film), which also runs the `ct_ghs_equivalent` refit.
+fn user_spec(names: &[&str], bare: bool) -> FitSpec {
+    let mut s = thesis_fit_spec(names, |n| truth(n, bare));
+    s.fixed
+        .retain(|(n, _)| n != "n_w" && (bare || n != "thickness_nm"));
+    s.free.push("n_w".into());
     s.start = vec![
         ("sigma_nm".into(), 50.0),
         ("n_w".into(), 1.48),
-        ("thickness_nm".into(), 380.0),
         ("k_l".into(), 0.1),
     ];
-    s.bounds.extend([
-        ("n_w".into(), 1.3, 1.8),
-        ("thickness_nm".into(), 0.0, 2000.0),
-    ]);
+    s.bounds.push(("n_w".into(), 1.3, 1.8));
+    if !bare {
+        s.free.push("thickness_nm".into());
+        s.start.push(("thickness_nm".into(), 380.0));
+        s.bounds.push(("thickness_nm".into(), 0.0, 2000.0));
+    }
     s
 }
 
 fn write_csv(path: &str, obs: &[Observation], out_names: &[&str]) {
-    let mut ds = Dataset::new(Quantity::Brf);
-    for o in obs {
-        let channel = match out_names[o.output] {
-            "brf" => Channel::Total,
-            "stokes_q" => Channel::StokesQ,
-            "stokes_u" => Channel::StokesU,
-            other => panic!("no channel for output {other}"),
-        };
-        ds.push(Row {
-            leaf_id: "coffee-sim",
-            theta_i_deg: o.geom.theta_i.to_degrees(),
-            theta_r_deg: o.geom.theta_r.to_degrees(),
-            phi_deg: o.geom.phi.to_degrees(),
-            wavelength_nm: o.geom.wavelength_nm,
-            channel,
-            value: o.value,
-            sigma: o.sigma,
-            mode: None,
-        })
-        .expect("valid row");
-    }
+    let ds = brf_dataset(obs, out_names, "coffee-sim").expect("valid rows");
     ds.write_csv(std::path::Path::new(path)).expect("write CSV");
     println!(
         "wrote {path} ({} rows). Same fit from the CLI:\n  cuticle fit {path} --model leaf_brf_ghs \
@@ -126,6 +112,7 @@ fn main() {
         .map(|t| t.trim().parse().expect("--threads N,M"))
         .collect();
     let repeats: usize = arg(&args, "--repeats").map_or(2, |r| r.parse().expect("--repeats N"));
+    let bare = args.iter().any(|a| a == "--bare");
     let reg = Registry::builtin().expect("registry");
     let model = reg.get("leaf_brf_ghs").expect("leaf_brf_ghs");
     let names: Vec<&str> = model.params().iter().map(|p| p.name).collect();
@@ -147,7 +134,8 @@ fn main() {
     angles.iter_mut().for_each(|a| {
         *a = (a.0.round(), a.1.round(), a.2.round());
     });
-    let obs = simulate_brf(&model, &truth, &c, &angles, &bands, 0.02, 2017).expect("simulate");
+    let value = |n: &str| truth(n, bare);
+    let obs = simulate_brf(&model, &value, &c, &angles, &bands, 0.02, 2017).expect("simulate");
     println!(
         "leaf_brf_ghs fit of the thesis BRF cube: {} geometries × {} channels = {} values; \
          load average {}",
@@ -159,7 +147,7 @@ fn main() {
     if let Some(p) = arg(&args, "--csv") {
         write_csv(&p, &obs, &out_names);
     }
-    let spec = user_spec(&names);
+    let spec = user_spec(&names, bare);
     for &n in &threads {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(n)
@@ -178,7 +166,7 @@ fn main() {
             println!(
                 "threads {n} repeat {rep}: wall {wall:.3} s, CPU {cpu:.3} s (solver {:.3} s, \
                  diagnosis {:.3} s); nfev {} njev {}; {}; σs {:.3} (truth 71.67), n_w {:.5}, \
-                 d {:.2} (403), χ²/dof {:.4}; warnings [{}]; load average {}",
+                 d {:.2} ({}), χ²/dof {:.4}; warnings [{}]; load average {}",
                 f.seconds,
                 wall - f.seconds,
                 f.nfev,
@@ -187,6 +175,7 @@ fn main() {
                 v("sigma_nm"),
                 v("n_w"),
                 v("thickness_nm"),
+                truth("thickness_nm", bare),
                 f.reduced_chi2.unwrap_or(f64::NAN),
                 f.coded_warnings
                     .iter()
