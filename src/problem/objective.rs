@@ -28,8 +28,8 @@
 
 use super::{FitProblem, Loss, Prior, ProblemError, Transform};
 use crate::solve::lm::{
-    self, BoundState, Bounds, EvalError, LeastSquaresProblem, LmError, LmReport, LmSettings,
-    MissingStderr, ParamEstimate,
+    self, BoundState, Bounds, EvalError, JacobianPattern, LeastSquaresProblem, LmError, LmReport,
+    LmSettings, MissingStderr, ParamEstimate,
 };
 use crate::solve::mcmc::{LogDensity, LogPosterior};
 use serde::Serialize;
@@ -897,6 +897,74 @@ impl LeastSquaresProblem for Objective {
     }
     fn param_name(&self, i: usize) -> String {
         self.names[i].clone()
+    }
+    /// The problem's per-band pattern, plus the noise-scale column on every observation row
+    /// and one column per prior row.
+    fn jacobian_pattern(&self) -> Option<JacobianPattern> {
+        let base = self.problem.jacobian_pattern();
+        let noise = self.noise_index();
+        let mut start = Vec::with_capacity(self.n_residuals() + 1);
+        let mut cols = Vec::with_capacity(base.nnz() + self.n_observations());
+        start.push(0);
+        for i in 0..self.n_observations() {
+            cols.extend_from_slice(&base.cols[base.start[i]..base.start[i + 1]]);
+            cols.extend(noise);
+            start.push(cols.len());
+        }
+        for &j in &self.prior_rows {
+            cols.push(j);
+            start.push(cols.len());
+        }
+        let p = JacobianPattern { start, cols };
+        p.is_sparse(self.n_residuals(), self.dim()).then_some(p)
+    }
+    fn jacobian_sparse(&self, x: &[f64], r: &mut [f64], vals: &mut [f64]) -> Result<(), EvalError> {
+        let m = self.n_observations();
+        let nf = self.problem.n_free();
+        let base = self.problem.jacobian_pattern();
+        let noise = self.noise_index();
+        let per_noise = usize::from(noise.is_some());
+        let need = base.nnz() + m * per_noise + self.prior_rows.len();
+        if r.len() != self.n_residuals() || x.len() != self.dim() || vals.len() != need {
+            return Err(EvalError::Shape(format!(
+                "objective: x {} (need {}), r {} (need {}), sparse Jacobian {} (need {need})",
+                x.len(),
+                self.dim(),
+                r.len(),
+                self.n_residuals(),
+                vals.len()
+            )));
+        }
+        // The problem's entries first (into the front of vals), then spread row by row from
+        // the back so that each row gains its noise entry without overwriting unread ones.
+        self.problem
+            .residuals_jacobian_sparse(&x[..nf], &mut r[..m], &mut vals[..base.nnz()])?;
+        let inv = 1.0 / self.scale(x);
+        let mut out = base.nnz() + m * per_noise;
+        for i in (0..m).rev() {
+            let (lo, hi) = (base.start[i], base.start[i + 1]);
+            let z = r[i] * inv;
+            let (row, d) = self.loss.row(z);
+            r[i] = row;
+            if noise.is_some() {
+                out -= 1;
+                vals[out] = -d * z;
+            }
+            for t in (lo..hi).rev() {
+                out -= 1;
+                vals[out] = d * vals[t] * inv;
+            }
+        }
+        let mut at = base.nnz() + m * per_noise;
+        for (q, &j) in self.prior_rows.iter().enumerate() {
+            let (v, d) = self.priors[j]
+                .and_then(|p| p.lsq_row(x[j]))
+                .unwrap_or((f64::NAN, f64::NAN));
+            r[m + q] = v;
+            vals[at] = d;
+            at += 1;
+        }
+        Ok(())
     }
 }
 

@@ -758,3 +758,79 @@ fn problem_threaded_jacobian_is_bit_identical_to_serial() {
         );
     }
 }
+
+/// A per-band leaf_mirror objective (20 bands × 10 angles × s/p; σs, n_w, per-band k_l free)
+/// with a robust loss, a prior and a fitted noise scale: the sparse least-squares view holds
+/// exactly the dense view's nonzero entries.
+#[test]
+fn objective_sparse_lsq_jacobian_matches_the_dense_one() {
+    let reg = Registry::builtin().unwrap();
+    let m = reg.get("leaf_mirror").unwrap();
+    let ks = m.outputs().iter().position(|o| o.name == "brf_s").unwrap();
+    let kp = m.outputs().iter().position(|o| o.name == "brf_p").unwrap();
+    let mut obs = Vec::new();
+    for b in 0..20 {
+        for i in 0..10 {
+            let g = Geometry::from_deg(3.6 + 7.0 * i as f64, 0.0, 0.0, 450.0 + 15.0 * b as f64);
+            for (k, v) in [(ks, 0.1), (kp, 0.05)] {
+                obs.push(Observation {
+                    geom: g,
+                    output: k,
+                    value: v + 0.001 * i as f64,
+                    sigma: 0.01,
+                });
+            }
+        }
+    }
+    let roles: Vec<Role> = m
+        .params()
+        .iter()
+        .map(|s| match s.name {
+            "sigma_nm" => Role::Free(60.0),
+            "k_l" => Role::PerBand(0.1),
+            "n_w" => Role::Free(1.5),
+            n => Role::Fixed(if n == "thickness_nm" {
+                400.0
+            } else {
+                s.default
+            }),
+        })
+        .collect();
+    let obj = Objective::new(FitProblem::new(m, obs, roles).unwrap())
+        .with_loss(Loss::huber(1.5))
+        .unwrap()
+        .with_prior("sigma_nm", Prior::normal(60.0, 20.0).unwrap())
+        .unwrap()
+        .with_noise(Noise::Scale {
+            prior: Prior::half_cauchy(1.0).unwrap(),
+            start: 1.2,
+        })
+        .unwrap();
+    let pat = obj.jacobian_pattern().expect("sparse enough");
+    let (mres, n) = (obj.n_residuals(), obj.n_params());
+    let mut x = obj.start().to_vec();
+    x[0] = 55.0;
+    x[n - 1] = 0.3_f64.ln();
+    let (mut rd, mut jd) = (vec![0.0; mres], vec![0.0; mres * n]);
+    obj.jacobian(&x, &mut rd, &mut jd).unwrap();
+    let (mut rs, mut vals) = (vec![0.0; mres], vec![0.0; pat.nnz()]);
+    obj.jacobian_sparse(&x, &mut rs, &mut vals).unwrap();
+    assert_eq!(rs, rd);
+    let mut seen = 0;
+    for i in 0..mres {
+        let row = &pat.cols[pat.start[i]..pat.start[i + 1]];
+        for c in 0..n {
+            match row.iter().position(|&k| k == c) {
+                Some(t) => {
+                    assert_eq!(vals[pat.start[i] + t], jd[i * n + c], "row {i} col {c}");
+                    seen += 1;
+                }
+                None => assert_eq!(jd[i * n + c], 0.0, "row {i} col {c} outside the pattern"),
+            }
+        }
+    }
+    assert_eq!(seen, pat.nnz());
+    // The fits agree (the solver takes the sparse view).
+    let fit = obj.fit(None, &LmSettings::default()).unwrap();
+    assert!(fit.report.termination.is_success());
+}
