@@ -769,7 +769,10 @@ impl FitProblem {
         let work: usize =
             self.groups.iter().map(|g| g.geoms.len()).sum::<usize>() * (1 + free_params.len());
         let results: Vec<Result<PassOutput, ModelError>> =
-            if work >= 512 && rayon::current_num_threads() > 1 {
+            // Thread hand-off costs ~0.1 ms here (measured on the 2-core machine: the
+            // 6-band cross-check fit, 570 geometry passes per Jacobian, ran 15 % slower on two
+            // threads; the thesis fit, 3 996, 15 % faster).
+            if work >= 2048 && rayon::current_num_threads() > 1 {
                 tasks.par_iter().map(run).collect()
             } else {
                 tasks.iter().map(run).collect()

@@ -955,14 +955,13 @@ impl LeastSquaresProblem for Objective {
                 vals[out] = d * vals[t] * inv;
             }
         }
-        let mut at = base.nnz() + m * per_noise;
+        let first = base.nnz() + m * per_noise;
         for (q, &j) in self.prior_rows.iter().enumerate() {
             let (v, d) = self.priors[j]
                 .and_then(|p| p.lsq_row(x[j]))
                 .unwrap_or((f64::NAN, f64::NAN));
             r[m + q] = v;
-            vals[at] = d;
-            at += 1;
+            vals[first + q] = d;
         }
         Ok(())
     }
