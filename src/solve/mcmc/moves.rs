@@ -16,8 +16,11 @@
 //!
 //! Defaults: stretch `a = 2`; DE `γ₀ = 2.38/√(2d)`, `σ = 10⁻⁵` (as emcee, where σ scales γ
 //! rather than adding isotropic noise, which keeps the move affine invariant); snooker
-//! `γ ~ U[1.2, 2.2]` (ter Braak & Vrugt 2008). The group counts follow emcee (`nsplits`), and
-//! the assignment of walkers to groups is reshuffled every step (emcee's `randomize_split`).
+//! `γ ~ U[1.2, 2.2]` (ter Braak & Vrugt 2008). Stretch splits the ensemble in two, as emcee;
+//! DE and snooker in three (emcee 3.1.6 uses `nsplits` 2 for `DEMove` and 4 for
+//! `DESnookerMove`; DE's autocorrelation time per evaluation matches emcee's within 2 % on the
+//! 10-D Gaussian all the same, `validation/crosscheck/`). The assignment of walkers to groups
+//! is reshuffled every step (emcee's `randomize_split`).
 //!
 //! The snooker factor has exponent `d − 1`: the move is a symmetric 1-D move along the line
 //! through `z`, and in polar coordinates around `z` the density of points at radius `r` carries
@@ -109,7 +112,8 @@ impl Move {
         }
     }
 
-    /// Number of groups the ensemble is split into when this move is used (emcee's `nsplits`).
+    /// Number of groups the ensemble is split into when this move is used (emcee's `nsplits`;
+    /// see the module docs for where the counts differ from emcee's).
     pub fn n_groups(&self) -> usize {
         match self {
             Move::Stretch { .. } => 2,
