@@ -66,8 +66,11 @@ use std::sync::Arc;
 
 /// Steps between flushes of `chain.csv` (and rewrites of `state.json`).
 pub const FLUSH_EVERY: u64 = 100;
-/// Steps between convergence checks.
-pub const CHECK_EVERY: u64 = 250;
+/// Steps between convergence checks: 100, as in emcee's recipe (τ stable to 1 % between
+/// checks 100 steps apart; with checks 250 steps apart the 1 % test fails on τ's own
+/// estimation noise and a converged one-leaf PROSPECT-D run went on to its step limit for
+/// some seeds).
+pub const CHECK_EVERY: u64 = 100;
 
 /// What to sample and how.
 #[derive(Clone, Debug)]
