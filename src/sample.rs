@@ -42,7 +42,8 @@
 //! kind refuses to resume the other.
 //!
 //! # Stopping
-//! The run goes to `max_steps`, or stops earlier once, at a check every [`CHECK_EVERY`] steps,
+//! The run goes to `max_steps`, or stops earlier once, at a check every [`CHECK_EVERY`] steps
+//! (every 2 % of the run beyond 5,000 steps),
 //! the steps kept after the default burn-in (2τ, at least 10 % of the run) are more than
 //! `tau_factor`·τ and τ changed by less than 1 % since the previous check (emcee's recipe, τ
 //! measured on the chain after its first 10 %). Burn-in is 2τ (at least 10 %) unless given.
@@ -69,7 +70,8 @@ pub const FLUSH_EVERY: u64 = 100;
 /// Steps between convergence checks: 100, as in emcee's recipe (τ stable to 1 % between
 /// checks 100 steps apart; with checks 250 steps apart the 1 % test fails on τ's own
 /// estimation noise and a converged one-leaf PROSPECT-D run went on to its step limit for
-/// some seeds).
+/// some seeds). Beyond 5,000 steps the spacing grows to 2 % of the chain's length (a check
+/// costs O(steps)).
 pub const CHECK_EVERY: u64 = 100;
 
 /// What to sample and how.
@@ -1048,6 +1050,7 @@ pub fn sample(
         .progress
         .then(|| crate::solve::mcmc::Progress::stderr(spec.max_steps));
     let mut last_tau: Option<f64> = None;
+    let mut next_check = CHECK_EVERY;
     let mut stop_reason = format!("reached the step limit ({})", spec.max_steps);
     let mut stopped_on_rule = false;
     let mut io_error: Option<SampleError> = None;
@@ -1077,7 +1080,10 @@ pub fn sample(
                 b.draw(info.step, a, "");
             }
         }
-        if spec.tau_factor > 0.0 && info.step % CHECK_EVERY == 0 {
+        if spec.tau_factor > 0.0 && info.step % CHECK_EVERY == 0 && info.step >= next_check {
+            // Every CHECK_EVERY steps, and at most every 2 % of the chain's length once it is
+            // long (each τ estimate costs O(steps), so fixed spacing would cost O(steps²)).
+            next_check = (info.step + CHECK_EVERY).max(info.step + info.step / 50);
             // τ of the chain after the default burn-in, and the rule on what the report keeps.
             let n = info.step as usize;
             let cut = n / 10;
