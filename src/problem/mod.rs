@@ -581,7 +581,8 @@ impl FitProblem {
             for (gi, g) in self.groups.iter().enumerate() {
                 let p = self.model_params(x, gi);
                 self.model.check_params(&p)?;
-                out.clear();
+                // Every model writes its whole output block (a registry conformance test), so
+                // the buffer is resized, not cleared, per proposal.
                 out.resize(g.geoms.len() * n_out, 0.0);
                 self.model.eval(&p, &g.geoms, out)?;
                 if residual {

@@ -496,7 +496,8 @@ impl Objective {
             static R: super::ScratchCell = const { std::cell::RefCell::new(Vec::new()) };
         }
         super::with_scratch(&R, |r| {
-            r.clear();
+            // Every residual is written (each observation belongs to one group): resized, not
+            // cleared.
             r.resize(self.n_observations(), 0.0);
             match self.problem.residuals(&x[..self.problem.n_free()], r) {
                 Ok(()) => self.ll_from_residuals(r, x),

@@ -5,6 +5,7 @@
 
 use super::Registry;
 use cuticle_models::model::{eval_with_jacobian, Geometry, Input, Model, ParamSpec};
+use cuticle_models::scalar::Dual;
 use std::sync::Arc;
 
 /// Deterministic 64-bit LCG (Knuth MMIX) → uniform [0, 1).
@@ -125,6 +126,75 @@ fn conformance_every_model_finite_and_jacobian_matches_finite_differences() {
         checked > 1000,
         "too few Jacobian entries checked: {checked}"
     );
+}
+
+/// Every model writes its whole output block: an evaluation into a buffer full of NaN gives
+/// bit for bit what one into zeros gives (f64 and dual), at random geometries and on a run of
+/// 250 whole-nm bands (the spectrum fast paths). The objective's per-thread output buffers rely
+/// on this: they are resized, not cleared, per proposal.
+#[test]
+fn conformance_every_model_writes_every_output() {
+    let reg = Registry::builtin().unwrap();
+    let mut rng = Lcg(0x0f11_10c5);
+    for m in reg.models() {
+        let m = m.as_ref();
+        let p: Vec<f64> = loop {
+            let p: Vec<f64> = m.params().iter().map(|s| draw(s, &mut rng)).collect();
+            if m.check_params(&p).is_ok() {
+                break p;
+            }
+        };
+        let random: Vec<Geometry> = (0..5).map(|_| draw_geometry(m, &mut rng)).collect();
+        let spectral = m.inputs().contains(&Input::Wavelength);
+        let run: Vec<Geometry> = (0..250)
+            .map(|k| {
+                Geometry::from_deg(
+                    30.0,
+                    30.0,
+                    180.0,
+                    if spectral { 450.0 + k as f64 } else { 550.0 },
+                )
+            })
+            .collect();
+        for geoms in [random, run] {
+            if geoms.iter().any(|g| m.check_geometry(g).is_err()) {
+                continue;
+            }
+            let n = geoms.len() * m.outputs().len();
+            let (mut zero, mut nan) = (vec![0.0; n], vec![f64::NAN; n]);
+            m.eval(&p, &geoms, &mut zero).unwrap();
+            m.eval(&p, &geoms, &mut nan).unwrap();
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&zero),
+                bits(&nan),
+                "{}: an output is left unwritten",
+                m.id()
+            );
+            let pd: Vec<Dual> = p
+                .iter()
+                .enumerate()
+                .map(|(k, &v)| Dual::new(v, if k == 0 { 1.0 } else { 0.0 }))
+                .collect();
+            let (mut zd, mut nd) = (
+                vec![Dual::new(0.0, 0.0); n],
+                vec![Dual::new(f64::NAN, f64::NAN); n],
+            );
+            m.eval_dual(&pd, &geoms, &mut zd).unwrap();
+            m.eval_dual(&pd, &geoms, &mut nd).unwrap();
+            let dbits = |v: &[Dual]| {
+                v.iter()
+                    .map(|x| (x.re.to_bits(), x.eps.to_bits()))
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(
+                dbits(&zd),
+                dbits(&nd),
+                "{}: a dual output is left unwritten",
+                m.id()
+            );
+        }
+    }
 }
 
 /// Rows of a golden CSV (comment lines and the header skipped), with the header.
