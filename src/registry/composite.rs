@@ -435,24 +435,19 @@ trait EvalScalar: Real {
         g: &[Geometry],
         out: &mut [Self],
     ) -> Result<(), ModelError>;
-    /// [`EvalScalar::eval_model`] for parameters without derivative parts: evaluated in f64.
+    /// [`EvalScalar::eval_model`] for parameters without derivative parts: evaluated in f64
+    /// (for f64 itself, the same call).
     fn eval_const(
         m: &dyn Model,
         p: &[Self],
         g: &[Geometry],
         out: &mut [Self],
-    ) -> Result<(), ModelError>;
+    ) -> Result<(), ModelError> {
+        Self::eval_model(m, p, g, out)
+    }
 }
 impl EvalScalar for f64 {
     fn eval_model(
-        m: &dyn Model,
-        p: &[f64],
-        g: &[Geometry],
-        out: &mut [f64],
-    ) -> Result<(), ModelError> {
-        m.eval(p, g, out)
-    }
-    fn eval_const(
         m: &dyn Model,
         p: &[f64],
         g: &[Geometry],

@@ -1207,4 +1207,13 @@ fn sparse_jacobian_path_matches_the_dense_one() {
         }
         t => panic!("expected a failed start, got {t:?}"),
     }
+    // As on the dense path, a non-finite entry in a fixed parameter's column is not used and
+    // does not fail the evaluation (band 2's rows hold k_2 = column 3 in entry 1).
+    let mut nan_fixed = Bands::new(bands, per, true);
+    nan_fixed.nan_at = Some(3 * (2 * per) + 1);
+    let rep = solve(&nan_fixed, &x0, &bf, &defaults()).unwrap();
+    assert!(rep.termination.is_success(), "{:?}", rep.termination);
+    for (p, q) in sf.params.iter().zip(&rep.params) {
+        assert_eq!(p.value, q.value);
+    }
 }

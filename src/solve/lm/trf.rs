@@ -289,15 +289,10 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
         if let Err(e) = self.problem.residuals(&self.x_full, r.as_mut_slice()) {
             return self.fail(e);
         }
-        if let Some(i) = first_non_finite(r.as_slice()) {
-            let v = r[i];
-            return self.fail(EvalError::NonFinite {
-                what: "residual",
-                index: i,
-                value: v,
-            });
+        match non_finite_residual(r.as_slice()) {
+            Some(e) => self.fail(e),
+            None => true,
         }
-        true
     }
 
     /// Jacobian of the free parameters at `x` into `jac` (`m × n_free`); the residuals the
@@ -317,13 +312,8 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
         if let Err(e) = res {
             return self.fail(e);
         }
-        if let Some(i) = first_non_finite(&self.r_scratch) {
-            let v = self.r_scratch[i];
-            return self.fail(EvalError::NonFinite {
-                what: "residual",
-                index: i,
-                value: v,
-            });
+        if let Some(e) = non_finite_residual(&self.r_scratch) {
+            return self.fail(e);
         }
         let nf = self.n_full;
         if first_non_finite(&self.jac_buf).is_some() {
@@ -366,23 +356,23 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
         if let Err(e) = res {
             return self.fail(e);
         }
-        if let Some(i) = first_non_finite(&self.r_scratch) {
-            let v = self.r_scratch[i];
-            return self.fail(EvalError::NonFinite {
-                what: "residual",
-                index: i,
-                value: v,
-            });
+        if let Some(e) = non_finite_residual(&self.r_scratch) {
+            return self.fail(e);
         }
-        if let Some(t) = first_non_finite(&sp.vals) {
-            // Report the row-major index of the entry, as the dense path does.
-            let row = sp.pattern.start.partition_point(|&s| s <= t) - 1;
-            let (index, value) = (row * self.n_full + sp.pattern.cols[t], sp.vals[t]);
-            return self.fail(EvalError::NonFinite {
-                what: "jacobian",
-                index,
-                value,
-            });
+        if first_non_finite(&sp.vals).is_some() {
+            // As the dense path: only the free columns count (a fixed parameter's column is
+            // dropped), and the entry is reported by its row-major index.
+            let bad = (0..sp.vals.len())
+                .find(|&t| !sp.vals[t].is_finite() && sp.keep.get(t).is_none_or(Option::is_some));
+            if let Some(t) = bad {
+                let row = sp.pattern.start.partition_point(|&s| s <= t) - 1;
+                let (index, value) = (row * self.n_full + sp.pattern.cols[t], sp.vals[t]);
+                return self.fail(EvalError::NonFinite {
+                    what: "jacobian",
+                    index,
+                    value,
+                });
+            }
         }
         let Jac::Sparse(dst) = jac else {
             unreachable!("a sparse evaluator fills sparse Jacobians (new_jac)")
@@ -401,6 +391,15 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
         }
         true
     }
+}
+
+/// The first non-finite residual as an evaluation error.
+fn non_finite_residual(r: &[f64]) -> Option<EvalError> {
+    first_non_finite(r).map(|index| EvalError::NonFinite {
+        what: "residual",
+        index,
+        value: r[index],
+    })
 }
 
 /// Maximum number of polishing Gauss–Newton steps after convergence.
