@@ -690,44 +690,18 @@ fn evidence(
         es.walkers.max(2 * dim)
     };
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-    let unit = Normal::new(0.0, 1.0).map_err(|e| e.to_string())?;
-    let initial: Vec<Vec<Vec<f64>>> = ladder
-        .betas()
-        .iter()
-        .map(|&beta| {
-            (0..walkers)
-                .map(|_| {
-                    let mut draw = || -> Vec<f64> {
-                        (0..dim)
-                            .map(|j| {
-                                let w = hi[j] - lo[j];
-                                let spread = if beta > 0.0 {
-                                    se[j] / beta.sqrt()
-                                } else {
-                                    f64::INFINITY
-                                };
-                                if spread >= 0.25 * w {
-                                    lo[j] + w * rand::Rng::random::<f64>(&mut rng)
-                                } else {
-                                    (x_hat[j] + spread * unit.sample(&mut rng))
-                                        .clamp(lo[j] + 1e-9 * w, hi[j] - 1e-9 * w)
-                                }
-                            })
-                            .collect()
-                    };
-                    // A point the model refuses (a cross-parameter limit inside the box) is
-                    // drawn again; the optimum itself is always valid.
-                    for _ in 0..1000 {
-                        let x = draw();
-                        if objective.log_likelihood(&x).is_finite() {
-                            return x;
-                        }
-                    }
-                    x_hat.clone()
-                })
-                .collect()
-        })
-        .collect();
+    // A point the model refuses (a cross-parameter limit inside the box) is drawn again; the
+    // optimum itself is always valid.
+    let initial = crate::modes::tempered_start(
+        ladder.betas(),
+        walkers,
+        &x_hat,
+        &se,
+        &lo,
+        &hi,
+        &mut rng,
+        |x| objective.log_likelihood(x).is_finite(),
+    );
     let cfg = TemperedConfig::default()
         .with_parallelism(Parallelism::Auto)
         .with_adaptation(LadderAdaptation {

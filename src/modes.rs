@@ -42,6 +42,56 @@ use crate::solve::mcmc::{
 use cuticle_models::model::{Geometry, Model};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
+
+/// Initial walkers of a tempered run, per rung of `betas`: around the optimum `x_hat` with the
+/// LM standard errors `se` widened by 1/√β, uniform in the box `[lo, hi]` where that spread
+/// reaches a quarter of the box (and on the β = 0 rung). A point `valid` refuses (a
+/// cross-parameter limit inside the box) is drawn again, up to 1000 times; then `x_hat`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn tempered_start(
+    betas: &[f64],
+    walkers: usize,
+    x_hat: &[f64],
+    se: &[f64],
+    lo: &[f64],
+    hi: &[f64],
+    rng: &mut rand::rngs::StdRng,
+    valid: impl Fn(&[f64]) -> bool,
+) -> Vec<Vec<Vec<f64>>> {
+    let dim = x_hat.len();
+    betas
+        .iter()
+        .map(|&beta| {
+            (0..walkers)
+                .map(|_| {
+                    for _ in 0..1000 {
+                        let x: Vec<f64> = (0..dim)
+                            .map(|j| {
+                                let w = hi[j] - lo[j];
+                                let spread = if beta > 0.0 {
+                                    se[j] / beta.sqrt()
+                                } else {
+                                    f64::INFINITY
+                                };
+                                if spread >= 0.25 * w {
+                                    lo[j] + w * rand::Rng::random::<f64>(rng)
+                                } else {
+                                    let z: f64 = StandardNormal.sample(rng);
+                                    (x_hat[j] + spread * z)
+                                        .clamp(lo[j] + 1e-9 * w, hi[j] - 1e-9 * w)
+                                }
+                            })
+                            .collect();
+                        if valid(&x) {
+                            return x;
+                        }
+                    }
+                    x_hat.to_vec()
+                })
+                .collect()
+        })
+        .collect()
+}
 use serde::Serialize;
 use std::sync::Arc;
 
@@ -399,39 +449,10 @@ pub fn sample_tempered(
         }
         None => {
             let mut rng = rand::rngs::StdRng::seed_from_u64(spec.seed ^ 0x7465_6d70_6572_0001);
-            let initial: Vec<Vec<Vec<f64>>> = ladder
-                .betas()
-                .iter()
-                .map(|&beta| {
-                    (0..nw)
-                        .map(|_| {
-                            for _ in 0..1000 {
-                                let x: Vec<f64> = (0..dim)
-                                    .map(|j| {
-                                        let w = hi[j] - lo[j];
-                                        let spread = if beta > 0.0 {
-                                            se[j] / beta.sqrt()
-                                        } else {
-                                            f64::INFINITY
-                                        };
-                                        if spread >= 0.25 * w {
-                                            lo[j] + w * rand::Rng::random::<f64>(&mut rng)
-                                        } else {
-                                            let z: f64 = StandardNormal.sample(&mut rng);
-                                            (x_hat[j] + spread * z)
-                                                .clamp(lo[j] + 1e-9 * w, hi[j] - 1e-9 * w)
-                                        }
-                                    })
-                                    .collect();
-                                if obj.log_likelihood(&x).is_finite() {
-                                    return x;
-                                }
-                            }
-                            x_hat.clone()
-                        })
-                        .collect()
-                })
-                .collect();
+            let initial =
+                tempered_start(ladder.betas(), nw, &x_hat, &se, &lo, &hi, &mut rng, |x| {
+                    obj.log_likelihood(x).is_finite()
+                });
             let pt = ParallelTempering::new(&obj, cfg, ladder, &initial, spec.seed)?;
             let files = match &spec.chain_dir {
                 Some(dir) => Some(TemperedChainFiles::create(dir, &names, nw, &run_setup)?),
