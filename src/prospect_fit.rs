@@ -72,11 +72,11 @@
 //! (tested). A parameter at a bound or fixed has no standard error; the report says why.
 
 pub mod angers;
-mod dual;
+pub mod angers_posterior;
 #[cfg(test)]
 mod tests;
 
-pub use dual::DualN;
+pub use cuticle_models::DualN;
 
 use crate::models::prospect_d::{
     self, band, layer_transmission, leaf_rt, pile, plate, tav, Band, ProspectParams, N_BANDS,

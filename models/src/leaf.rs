@@ -117,10 +117,22 @@ pub fn surface_reflectance<T: Real>(
 /// input's value and derivative part: within one dual pass the specular and the diffuse part
 /// of a composite evaluate the same film at the same θi (a pass for n_w or d), so the second
 /// is a hit. Same numbers as computing it (values and derivatives rebuilt exactly).
+///
+/// One-direction duals only: for a four-direction [`Dual4`](crate::dualn::Dual4) pass a miss
+/// (hashing, comparing and inserting the five-times wider key) costs more than the film
+/// itself (callgrind, the 6-band cross-check fit: 5 % more instructions with such a memo).
 fn film_memo_dual<T: Real>(n_w: T, d: T, n_sub: T, theta: T, lambda_nm: f64) -> (T, T) {
     use crate::memo::SetMemo;
-    if T::from_parts(0.0, 0.0).is_none() {
-        // A scalar the (value, derivative) key does not describe: no memo.
+    let one_lane = |l: Option<[f64; 5]>| l.filter(|l| l[2..].iter().all(|&e| e == 0.0));
+    let (Some(a), Some(b), Some(c), Some(e)) = (
+        one_lane(n_w.lanes()),
+        one_lane(d.lanes()),
+        one_lane(n_sub.lanes()),
+        one_lane(theta.lanes()),
+    ) else {
+        return surface_reflectance_of(n_w, d, n_sub, theta, lambda_nm);
+    };
+    if std::mem::size_of::<T>() > std::mem::size_of::<crate::scalar::Dual>() {
         return surface_reflectance_of(n_w, d, n_sub, theta, lambda_nm);
     }
     use std::cell::RefCell;
@@ -130,23 +142,26 @@ fn film_memo_dual<T: Real>(n_w: T, d: T, n_sub: T, theta: T, lambda_nm: f64) -> 
             RefCell::new(SetMemo::new(8, [0; 9], [0.0; 4]));
     }
     let key = [
-        n_w.re().to_bits(),
-        n_w.eps().to_bits(),
-        d.re().to_bits(),
-        d.eps().to_bits(),
-        n_sub.re().to_bits(),
-        n_sub.eps().to_bits(),
-        theta.re().to_bits(),
-        theta.eps().to_bits(),
+        a[0].to_bits(),
+        a[1].to_bits(),
+        b[0].to_bits(),
+        b[1].to_bits(),
+        c[0].to_bits(),
+        c[1].to_bits(),
+        e[0].to_bits(),
+        e[1].to_bits(),
         lambda_nm.to_bits(),
     ];
     let v = MEMO.with(|m| {
         m.borrow_mut().get_or_insert_with(key, || {
             let (rs, rp) = surface_reflectance_of(n_w, d, n_sub, theta, lambda_nm);
-            [rs.re(), rs.eps(), rp.re(), rp.eps()]
+            let l = |x: T| x.lanes().unwrap_or([x.re(), 0.0, 0.0, 0.0, 0.0]);
+            let (ls, lp) = (l(rs), l(rp));
+            [ls[0], ls[1], lp[0], lp[1]]
         })
     });
-    let part = |re: f64, eps: f64| T::from_parts(re, eps).unwrap_or_else(|| T::cst(re));
+    let part =
+        |re: f64, eps: f64| T::from_lanes([re, eps, 0.0, 0.0, 0.0]).unwrap_or_else(|| T::cst(re));
     (part(v[0], v[1]), part(v[2], v[3]))
 }
 
@@ -1160,6 +1175,50 @@ mod tests {
                     (bits(direct.0), bits(direct.1)),
                     "key {k}"
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn surface_film_memo_four_direction_duals_match_direct_and_one_direction_passes() {
+        use crate::dualn::Dual4;
+        use crate::scalar::Dual;
+        // Four-direction passes (n_w, d, θ and a mixed seed), interleaved with one-direction
+        // passes of the same values: every memo answer equals the direct computation bit for
+        // bit, and each lane equals the one-direction pass to rounding.
+        for rep in 0..2 {
+            for k in 0..1200 {
+                let x = k as f64;
+                let (nw, d, th) = (
+                    1.3 + 1e-4 * (x % 300.0),
+                    50.0 + x % 700.0,
+                    1e-3 * (x % 1200.0),
+                );
+                let wl = 400.0 + x % 7.0;
+                let v4 = |v: f64, e: [f64; 4]| Dual4::new(v, e);
+                let args = (
+                    v4(nw, [1.0, 0.0, 0.0, 0.5]),
+                    v4(d, [0.0, 1.0, 0.0, 0.0]),
+                    v4(1.415, [0.0; 4]),
+                    v4(th, [0.0, 0.0, 1.0, 0.0]),
+                );
+                let m = surface_reflectance(args.0, args.1, args.2, args.3, wl);
+                let direct = surface_reflectance_of(args.0, args.1, args.2, args.3, wl);
+                assert_eq!(m, direct, "key {k}, round {rep}");
+                for lane in 0..4 {
+                    let one = |v: Dual4| Dual::new(v.re, v.eps[lane]);
+                    let o =
+                        surface_reflectance(one(args.0), one(args.1), one(args.2), one(args.3), wl);
+                    for (a, b) in [(o.0, m.0), (o.1, m.1)] {
+                        assert!((a.re - b.re).abs() <= 1e-15, "value, lane {lane}");
+                        assert!(
+                            (a.eps - b.eps[lane]).abs() <= 1e-12 * (1.0 + a.eps.abs()),
+                            "lane {lane}: {} vs {}",
+                            a.eps,
+                            b.eps[lane]
+                        );
+                    }
+                }
             }
         }
     }

@@ -11,6 +11,7 @@
 #![warn(missing_docs)]
 
 pub mod complex;
+pub mod dualn;
 pub mod memo;
 pub mod model;
 pub mod scalar;
@@ -25,6 +26,7 @@ pub mod prospect_d;
 pub mod roughness;
 pub mod thin_film;
 
+pub use dualn::{Dual4, DualN};
 pub use model::{Geometry, Input, Model, ModelError, OutputSpec, ParamSpec};
 pub use scalar::{Dual, Real};
 

@@ -5,6 +5,7 @@
 //! pigment contents in µg cm⁻², water and dry matter in g cm⁻². Unit strings exist only as
 //! documentation in [`ParamSpec::unit`]; conversion from degrees happens at the API boundary.
 
+use crate::dualn::Dual4;
 use crate::scalar::{Dual, Real};
 use std::fmt;
 
@@ -281,6 +282,40 @@ pub trait Model: Send + Sync {
     /// Evaluate in dual numbers (one directional derivative).
     fn eval_dual(&self, p: &[Dual], geoms: &[Geometry], out: &mut [Dual])
         -> Result<(), ModelError>;
+    /// Evaluate with four directional derivatives at once ([`Dual4`]): a fit's Jacobian takes
+    /// four columns per pass, the value and every shared intermediate computed once.
+    ///
+    /// The default makes one f64 pass for the values and one [`Model::eval_dual`] pass per
+    /// direction that any parameter carries, so every model supports it with the same
+    /// numbers; models written over [`Real`] override it with one pass ([`forward_eval!`]).
+    fn eval_dual4(
+        &self,
+        p: &[Dual4],
+        geoms: &[Geometry],
+        out: &mut [Dual4],
+    ) -> Result<(), ModelError> {
+        let pf: Vec<f64> = p.iter().map(|v| v.re).collect();
+        let mut of = vec![0.0; out.len()];
+        self.eval(&pf, geoms, &mut of)?;
+        for (o, &v) in out.iter_mut().zip(&of) {
+            *o = Dual4::cst(v);
+        }
+        let mut pd: Vec<Dual> = pf.iter().map(|&v| Dual::new(v, 0.0)).collect();
+        let mut od = vec![Dual::default(); out.len()];
+        for k in 0..4 {
+            if p.iter().all(|v| v.eps[k] == 0.0) {
+                continue;
+            }
+            for (d, v) in pd.iter_mut().zip(p) {
+                d.eps = v.eps[k];
+            }
+            self.eval_dual(&pd, geoms, &mut od)?;
+            for (o, d) in out.iter_mut().zip(&od) {
+                o.eps[k] = d.eps;
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Range check of a parameter vector against specs, naming the parameter, value, range and unit.
@@ -411,7 +446,7 @@ pub fn finite_difference_jacobian(
     Ok(jac)
 }
 
-/// Implement [`Model::eval`] and [`Model::eval_dual`] by forwarding to one generic method
+/// Implement [`Model::eval`], [`Model::eval_dual`] and [`Model::eval_dual4`] by forwarding to one generic method
 /// `fn eval_t<T: Real>(&self, p: &[T], geoms: &[Geometry], out: &mut [T]) -> Result<(), ModelError>`.
 #[macro_export]
 macro_rules! forward_eval {
@@ -429,6 +464,14 @@ macro_rules! forward_eval {
             p: &[$crate::scalar::Dual],
             geoms: &[$crate::model::Geometry],
             out: &mut [$crate::scalar::Dual],
+        ) -> Result<(), $crate::model::ModelError> {
+            self.eval_t(p, geoms, out)
+        }
+        fn eval_dual4(
+            &self,
+            p: &[$crate::dualn::Dual4],
+            geoms: &[$crate::model::Geometry],
+            out: &mut [$crate::dualn::Dual4],
         ) -> Result<(), $crate::model::ModelError> {
             self.eval_t(p, geoms, out)
         }

@@ -48,12 +48,17 @@ pub trait Real:
     fn chain_lazy(self, f0: f64, df: impl FnOnce() -> f64) -> Self {
         self.chain(f0, df())
     }
-    /// The scalar with value `re` and derivative part `eps`, for scalars that [`Real::re`] and
-    /// [`Real::eps`] describe completely (`f64`, keeping `re`; [`Dual`]): memoised results are
-    /// rebuilt exactly. `None` (the default) for any other scalar, e.g. a multi-direction dual
-    /// whose `eps()` is only a norm.
-    fn from_parts(re: f64, eps: f64) -> Option<Self> {
-        let _ = (re, eps);
+    /// The value and up to four derivative lanes `[re, ε₁, …, ε₄]` (unused lanes 0), for
+    /// memo keys: `Some` for scalars they describe completely (`f64`, [`Dual`],
+    /// [`DualN`](crate::dualn::DualN) with N ≤ 4), so a memoised result is rebuilt exactly by
+    /// [`Real::from_lanes`]. `None` (the default) for any other scalar.
+    fn lanes(self) -> Option<[f64; 5]> {
+        None
+    }
+    /// The scalar of [`Real::lanes`] `l` (lanes beyond the scalar's width are ignored: they
+    /// are 0 for lanes it produced); `None` where [`Real::lanes`] is `None`.
+    fn from_lanes(l: [f64; 5]) -> Option<Self> {
+        let _ = l;
         None
     }
 
@@ -177,8 +182,12 @@ impl Real for f64 {
         f0
     }
     #[inline]
-    fn from_parts(re: f64, _eps: f64) -> Option<Self> {
-        Some(re)
+    fn lanes(self) -> Option<[f64; 5]> {
+        Some([self, 0.0, 0.0, 0.0, 0.0])
+    }
+    #[inline]
+    fn from_lanes(l: [f64; 5]) -> Option<Self> {
+        Some(l[0])
     }
     #[inline]
     fn sqrt(self) -> Self {
@@ -280,8 +289,12 @@ impl Real for Dual {
         Dual::new(f0, e)
     }
     #[inline]
-    fn from_parts(re: f64, eps: f64) -> Option<Self> {
-        Some(Dual::new(re, eps))
+    fn lanes(self) -> Option<[f64; 5]> {
+        Some([self.re, self.eps, 0.0, 0.0, 0.0])
+    }
+    #[inline]
+    fn from_lanes(l: [f64; 5]) -> Option<Self> {
+        Some(Dual::new(l[0], l[1]))
     }
 }
 
@@ -310,8 +323,10 @@ impl Div for Dual {
     type Output = Dual;
     #[inline]
     fn div(self, o: Dual) -> Dual {
+        // The value as f64 division rounds it (not re·(1/o.re)): a dual pass's values are
+        // those of the f64 pass, bit for bit.
         let inv = 1.0 / o.re;
-        let v = self.re * inv;
+        let v = self.re / o.re;
         Dual::new(v, (self.eps - v * o.eps) * inv)
     }
 }

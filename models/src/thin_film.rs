@@ -169,8 +169,46 @@ pub fn reflectance_air<T: Real>(
     theta: T,
     lambda_nm: T,
 ) -> (T, T) {
+    let real = |z: Complex<T>| z.im.re() == 0.0 && z.im.eps() == 0.0;
+    if real(n_film) && real(n_sub) {
+        let s2 = theta.sin().sq();
+        let (nf2, ns2) = (n_film.re.sq(), n_sub.re.sq());
+        if nf2.re() > s2.re() && ns2.re() > s2.re() {
+            return reflectance_air_real(nf2, ns2, s2, theta.cos(), thickness_nm, lambda_nm);
+        }
+    }
     let (rs, rp) = amplitudes_air(n_film, thickness_nm, n_sub, theta, lambda_nm);
     (rs.norm_sqr(), rp.norm_sqr())
+}
+
+/// [`reflectance_air`] for a lossless film on a lossless substrate without total internal
+/// reflection (`n_f², n_sub² > sin²θ`): every amplitude is real, and
+/// `R = (a² + b² + 2ab cos 2δ)/(1 + a²b² + 2ab cos 2δ)` with `a = r₀₁`, `b = r₁₂` (the modulus
+/// of the Airy sum in real arithmetic; the same R as the complex path to rounding, at a
+/// fraction of the cost: no complex division or square root). `nf2`, `ns2`, `s2` are n_f²,
+/// n_sub², sin²θ; `cos_t` is cos θ.
+#[inline]
+fn reflectance_air_real<T: Real>(
+    nf2: T,
+    ns2: T,
+    s2: T,
+    cos_t: T,
+    thickness_nm: T,
+    lambda_nm: T,
+) -> (T, T) {
+    let qf = (nf2 - s2).sqrt();
+    let qs = (ns2 - s2).sqrt();
+    let c = (qf * thickness_nm * (4.0 * PI) / lambda_nm).cos();
+    let film = |a: T, b: T| {
+        let ab2 = a * b * 2.0;
+        let abc = ab2 * c;
+        (a.sq() + b.sq() + abc) / ((a * b).sq() + abc + 1.0)
+    };
+    let rs = film((cos_t - qf) / (cos_t + qf), (qf - qs) / (qf + qs));
+    let (p0, p1) = (nf2 * cos_t, ns2 * qf);
+    let (p2, p3) = (nf2 * qs, qf);
+    let rp = film((p0 - p3) / (p0 + p3), (p1 - p2) / (p1 + p2));
+    (rs, rp)
 }
 
 /// Spacing `Δcos θ_w = λ / (2 n_w d)` between adjacent interference fringes (maxima or minima),

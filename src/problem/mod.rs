@@ -34,6 +34,7 @@ pub use transform::Transform;
 
 use cuticle_models::model::{Geometry, Model, ModelError};
 use cuticle_models::scalar::Dual;
+use cuticle_models::Dual4;
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -728,35 +729,48 @@ impl FitProblem {
             .collect();
         // With a free parameter the residuals come from the real parts of its dual pass (the
         // same arithmetic as the value pass), so a value pass is only needed without one.
+        // Free parameters go four to a pass ([`Model::eval_dual4`]: the value and every shared
+        // intermediate once per geometry instead of once per column); a lone one by `Dual`.
         let first_free = free_params.first().copied();
+        let chunks: Vec<&[usize]> = free_params.chunks(4).collect();
         let tasks: Vec<(usize, Option<usize>)> = (0..self.groups.len())
             .flat_map(|gi| {
                 let value = first_free.is_none().then_some((gi, None));
                 value
                     .into_iter()
-                    .chain(free_params.iter().map(move |&k| (gi, Some(k))))
+                    .chain((0..chunks.len()).map(move |c| (gi, Some(c))))
             })
             .collect();
-        let run = |&(gi, k): &(usize, Option<usize>)| -> Result<PassOutput, ModelError> {
+        // Derivative seed of model parameter `t` for a pass moving parameter `k`: 1 for k
+        // itself, the tie factor for a parameter tied to k.
+        let seed = |t: usize, k: usize| -> f64 {
+            if t == k {
+                return 1.0;
+            }
+            match self.sources[t] {
+                Source::Tied { of, factor } if of == k => factor,
+                _ => 0.0,
+            }
+        };
+        // A pass's output: the derivative columns (column j of the chunk at [j·n .. (j+1)·n])
+        // and, for the first chunk, the values.
+        let run = |&(gi, c): &(usize, Option<usize>)| -> Result<PassOutput, ModelError> {
             let g = &self.groups[gi];
             let p = &params[gi];
-            match k {
+            let n = g.geoms.len() * n_out;
+            match c.map(|c| chunks[c]) {
                 None => {
-                    let mut out = vec![0.0; g.geoms.len() * n_out];
+                    let mut out = vec![0.0; n];
                     self.model.eval(p, &g.geoms, &mut out)?;
                     Ok((out, Vec::new()))
                 }
-                Some(k) => {
-                    let mut pd: Vec<Dual> = p.iter().map(|&v| Dual::new(v, 0.0)).collect();
-                    pd[k].eps = 1.0;
-                    for (t, st) in self.sources.iter().enumerate() {
-                        if let Source::Tied { of, factor } = *st {
-                            if of == k {
-                                pd[t].eps = factor;
-                            }
-                        }
-                    }
-                    let mut od = vec![Dual::default(); g.geoms.len() * n_out];
+                Some(&[k]) => {
+                    let pd: Vec<Dual> = p
+                        .iter()
+                        .enumerate()
+                        .map(|(t, &v)| Dual::new(v, seed(t, k)))
+                        .collect();
+                    let mut od = vec![Dual::default(); n];
                     self.model.eval_dual(&pd, &g.geoms, &mut od)?;
                     let values = if Some(k) == first_free {
                         od.iter().map(|d| d.re).collect()
@@ -764,6 +778,33 @@ impl FitProblem {
                         Vec::new()
                     };
                     Ok((od.iter().map(|d| d.eps).collect(), values))
+                }
+                Some(ks) => {
+                    let pd: Vec<Dual4> = p
+                        .iter()
+                        .enumerate()
+                        .map(|(t, &v)| {
+                            let mut eps = [0.0; 4];
+                            for (e, &k) in eps.iter_mut().zip(ks) {
+                                *e = seed(t, k);
+                            }
+                            Dual4::new(v, eps)
+                        })
+                        .collect();
+                    let mut od = vec![Dual4::new(0.0, [0.0; 4]); n];
+                    self.model.eval_dual4(&pd, &g.geoms, &mut od)?;
+                    let values = if ks.first().copied() == first_free {
+                        od.iter().map(|d| d.re).collect()
+                    } else {
+                        Vec::new()
+                    };
+                    let mut cols = vec![0.0; n * ks.len()];
+                    for (j, col) in cols.chunks_exact_mut(n).enumerate() {
+                        for (v, d) in col.iter_mut().zip(&od) {
+                            *v = d.eps[j];
+                        }
+                    }
+                    Ok((cols, values))
                 }
             }
         };
@@ -778,23 +819,25 @@ impl FitProblem {
             } else {
                 tasks.iter().map(run).collect()
             };
-        for (&(gi, k), res) in tasks.iter().zip(results) {
+        for (&(gi, c), res) in tasks.iter().zip(results) {
             let (vals, values) = res?;
             let g = &self.groups[gi];
-            let values = if k.is_none() { &vals } else { &values };
+            let values = if c.is_none() { &vals } else { &values };
             if !values.is_empty() {
                 for &(i, at) in &g.obs {
                     r[i] = (values[at] - self.value[i]) * self.inv_sigma[i];
                 }
             }
-            if let Some(k) = k {
+            let Some(c) = c else { continue };
+            let n = g.geoms.len() * n_out;
+            for (&k, col_vals) in chunks[c].iter().zip(vals.chunks_exact(n)) {
                 let col = match self.sources[k] {
                     Source::Free(c) => c,
                     Source::PerBand(c) => c + gi,
                     _ => continue,
                 };
                 for &(i, at) in &g.obs {
-                    add(i, col, vals[at] * self.inv_sigma[i]);
+                    add(i, col, col_vals[at] * self.inv_sigma[i]);
                 }
             }
         }
@@ -811,6 +854,112 @@ impl FitProblem {
 mod tests {
     use super::*;
     use crate::registry::Registry;
+
+    /// A model that hides its one-pass `eval_dual4`, so the trait's default (one `eval_dual`
+    /// pass per direction) runs instead.
+    struct OneDirection(Arc<dyn Model>);
+    impl Model for OneDirection {
+        fn id(&self) -> &'static str {
+            self.0.id()
+        }
+        fn summary(&self) -> &'static str {
+            self.0.summary()
+        }
+        fn params(&self) -> &'static [cuticle_models::ParamSpec] {
+            self.0.params()
+        }
+        fn inputs(&self) -> &'static [cuticle_models::Input] {
+            self.0.inputs()
+        }
+        fn outputs(&self) -> &'static [cuticle_models::OutputSpec] {
+            self.0.outputs()
+        }
+        fn capabilities(&self) -> cuticle_models::model::Capabilities {
+            self.0.capabilities()
+        }
+        fn check_params(&self, p: &[f64]) -> Result<(), ModelError> {
+            self.0.check_params(p)
+        }
+        fn eval(&self, p: &[f64], g: &[Geometry], out: &mut [f64]) -> Result<(), ModelError> {
+            self.0.eval(p, g, out)
+        }
+        fn eval_dual(
+            &self,
+            p: &[Dual],
+            g: &[Geometry],
+            out: &mut [Dual],
+        ) -> Result<(), ModelError> {
+            self.0.eval_dual(p, g, out)
+        }
+    }
+
+    /// Four Jacobian columns per pass (`Dual4`, with a tied parameter seeded by its factor and a
+    /// fifth free parameter in a one-direction pass) give the Jacobian of one pass per column
+    /// to rounding, and the same residuals.
+    #[test]
+    fn four_direction_passes_match_one_direction_passes() {
+        let reg = Registry::builtin().unwrap();
+        let m = reg.get("leaf_mirror").unwrap();
+        let k_s = m.outputs().iter().position(|o| o.name == "brf_s").unwrap();
+        let k_p = m.outputs().iter().position(|o| o.name == "brf_p").unwrap();
+        let mut obs = Vec::new();
+        for wl in [470.0, 610.0] {
+            for i in 0..12 {
+                let g = Geometry::from_deg(4.0 + 5.5 * i as f64, 0.0, 0.0, wl);
+                for k in [k_s, k_p] {
+                    obs.push(Observation {
+                        geom: g,
+                        output: k,
+                        value: 0.1,
+                        sigma: 0.01,
+                    });
+                }
+            }
+        }
+        let names: Vec<&str> = m.params().iter().map(|p| p.name).collect();
+        let i_nw = names.iter().position(|n| *n == "n_w").unwrap();
+        let roles: Vec<Role> = m
+            .params()
+            .iter()
+            .map(|s| match s.name {
+                "sigma_nm" => Role::Free(60.0),
+                "lc_nm" => Role::Free(1500.0),
+                "n_w" => Role::Free(1.5),
+                "thickness_nm" => Role::Free(420.0),
+                "k_l" => Role::PerBand(0.1),
+                "n_sub" => Role::Tied(Tie::ScaleOf {
+                    of: i_nw,
+                    factor: 0.94,
+                }),
+                _ => Role::Fixed(s.default),
+            })
+            .collect();
+        let four = FitProblem::new(m.clone(), obs.clone(), roles.clone()).unwrap();
+        let one = FitProblem::new(Arc::new(OneDirection(m)), obs, roles).unwrap();
+        let nf = four.n_free();
+        assert_eq!(nf, 6);
+        let x = [60.0, 1500.0, 1.5, 420.0, 0.1, 0.2];
+        let n = four.n_residuals();
+        let (mut r4, mut j4) = (vec![0.0; n], vec![0.0; n * nf]);
+        let (mut r1, mut j1) = (vec![0.0; n], vec![0.0; n * nf]);
+        four.residuals_jacobian(&x, &mut r4, &mut j4).unwrap();
+        one.residuals_jacobian(&x, &mut r1, &mut j1).unwrap();
+        for i in 0..n {
+            assert!(
+                (r4[i] - r1[i]).abs() <= 1e-13 * (1.0 + r1[i].abs()),
+                "r[{i}]"
+            );
+            for c in 0..nf {
+                let (a, b) = (j4[i * nf + c], j1[i * nf + c]);
+                assert!(
+                    (a - b).abs() <= 1e-11 * (1.0 + b.abs()),
+                    "J[{i}][{c}]: {a} vs {b}"
+                );
+            }
+        }
+        // The tie moves n_sub with n_w: the n_w column is not the one without the tie.
+        assert!((0..n).any(|i| j4[i * nf + 2] != 0.0));
+    }
 
     #[test]
     fn problem_jacobian_matches_finite_differences_with_per_band() {

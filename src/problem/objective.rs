@@ -857,6 +857,12 @@ impl LeastSquaresProblem for Objective {
                 self.n_residuals() * n
             )));
         }
+        if nf == n && self.loss == Loss::Linear && self.prior_rows.is_empty() {
+            // Plain least squares (no noise column, loss or prior rows): the problem's
+            // residuals and Jacobian are the objective's, written in place.
+            self.problem.residuals_jacobian(x, r, jac)?;
+            return check_finite(r, jac);
+        }
         let mut jf = vec![0.0; m * nf];
         self.problem
             .residuals_jacobian(&x[..nf], &mut r[..m], &mut jf)?;
@@ -880,21 +886,7 @@ impl LeastSquaresProblem for Objective {
             r[m + q] = v;
             jac[(m + q) * n + j] = d;
         }
-        if let Some(i) = r.iter().position(|v| !v.is_finite()) {
-            return Err(EvalError::NonFinite {
-                what: "residual",
-                index: i,
-                value: r[i],
-            });
-        }
-        if let Some(i) = jac.iter().position(|v| !v.is_finite()) {
-            return Err(EvalError::NonFinite {
-                what: "jacobian",
-                index: i,
-                value: jac[i],
-            });
-        }
-        Ok(())
+        check_finite(r, jac)
     }
     fn param_name(&self, i: usize) -> String {
         self.names[i].clone()
@@ -1053,4 +1045,24 @@ fn assert_send_sync() {
     is::<Objective>();
     is::<Unconstrained<'static>>();
     is::<ObjectiveFit>();
+}
+
+/// The first non-finite residual, else the first non-finite Jacobian entry (row-major index),
+/// as the error the LM reports.
+fn check_finite(r: &[f64], jac: &[f64]) -> Result<(), EvalError> {
+    if let Some(i) = r.iter().position(|v| !v.is_finite()) {
+        return Err(EvalError::NonFinite {
+            what: "residual",
+            index: i,
+            value: r[i],
+        });
+    }
+    if let Some(i) = jac.iter().position(|v| !v.is_finite()) {
+        return Err(EvalError::NonFinite {
+            what: "jacobian",
+            index: i,
+            value: jac[i],
+        });
+    }
+    Ok(())
 }

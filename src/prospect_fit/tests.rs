@@ -600,3 +600,105 @@ fn full_spectrum_jacobian_path_matches_chunked_path() {
         "full-spectrum vs chunked Jacobian: worst {worst:e}"
     );
 }
+
+/// The posterior study on simulated leaves with white noise of a known σ: σ_R, σ_T come out
+/// at that σ, every free parameter's truth lies within its 95 % interval and the median within
+/// 4 posterior sd of it, the summary counts the leaves and judges the bar on the medians, and
+/// the per-leaf CSV has one row per run with every column filled for a free parameter.
+#[test]
+fn posterior_study_recovers_simulated_leaves_and_tables_them() {
+    use angers_posterior as ap;
+    let sigma = 0.002;
+    let truths = [
+        ProspectParams {
+            n: 1.6,
+            cw: 0.012,
+            cm: 0.005,
+            ..ProspectParams::default()
+        },
+        ProspectParams {
+            n: 2.1,
+            cw: 0.018,
+            cm: 0.009,
+            ..ProspectParams::default()
+        },
+    ];
+    let leaves: Vec<angers::AngersLeaf> = truths
+        .iter()
+        .enumerate()
+        .map(|(i, p)| angers::AngersLeaf {
+            id: format!("sim{i}"),
+            species: "simulated".into(),
+            measured: angers::Measured {
+                n_reported: Some(p.n),
+                cab: None,
+                car: None,
+                ewt_g_cm2: Some(p.cw),
+                lma_g_cm2: Some(p.cm),
+            },
+            spectra: simulate(p, 1700, 2400, sigma, 40 + i as u64),
+            dropped_r: 0,
+            dropped_t: 0,
+        })
+        .collect();
+    let configs = vec![angers::window_config(1700.0, 2400.0)];
+    let opts = ap::PosteriorOptions {
+        max_steps: 4000,
+        ..Default::default()
+    };
+    let calls = std::sync::atomic::AtomicUsize::new(0);
+    let study = ap::run_posterior_study(&leaves, &configs, &opts, &|_, t| {
+        assert_eq!(t, 2);
+        calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    });
+    assert_eq!(calls.into_inner(), 2);
+    assert_eq!(study.rows.len(), 2);
+    assert_eq!(study.n_failed, 0);
+    for (row, truth) in study.rows.iter().zip(&truths) {
+        let p = row.result.as_ref().expect("sampled");
+        for s in [p.sigma_r, p.sigma_t] {
+            assert!((s / sigma - 1.0).abs() < 0.1, "noise level {s} vs {sigma}");
+        }
+        assert!(p.converged, "{}: {}", row.leaf_id, p.stop_reason);
+        for (name, t) in [("n", truth.n), ("cw", truth.cw), ("cm", truth.cm)] {
+            let q = p.param(name).expect("free");
+            let sd = 0.5 * (q.q84 - q.q16);
+            assert!(
+                q.q025 <= t && t <= q.q975,
+                "{name}: truth {t} outside [{}, {}]",
+                q.q025,
+                q.q975
+            );
+            assert!(
+                (q.median - t).abs() < 4.0 * sd,
+                "{name}: median {} truth {t} sd {sd}",
+                q.median
+            );
+            assert!(q.ess_bulk > 100.0, "{name}: ESS {}", q.ess_bulk);
+        }
+        assert!(
+            p.param("cab").is_none(),
+            "pigments are held on 1700-2400 nm"
+        );
+    }
+    // EWT and LMA judged on this window, on the medians; truths inside their intervals.
+    assert_eq!(study.summary.len(), 2);
+    for s in &study.summary {
+        assert_eq!(s.medians.n, 2);
+        assert!(s.medians.rmse < 0.2, "{:?}", s.medians);
+        assert_eq!(s.medians.met, Some(true));
+        assert!(s.cover95 == 1.0, "{s:?}");
+    }
+    let csv = ap::posterior_leaf_csv(&study);
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 3);
+    let width = lines[0].split(',').count();
+    assert!(lines.iter().all(|l| l.split(',').count() == width), "{csv}");
+    let head: Vec<&str> = lines[0].split(',').collect();
+    let cm = head.iter().position(|h| *h == "cm_median").unwrap();
+    let v: f64 = lines[1].split(',').nth(cm).unwrap().parse().unwrap();
+    assert!((v - 5.0).abs() < 0.5, "cm median {v} mg cm⁻²");
+    let text = ap::posterior_summary_text(&study);
+    assert!(text.contains("every published bar is met"), "{text}");
+    assert_eq!(ap::posterior_summary_csv(&study).lines().count(), 3);
+}

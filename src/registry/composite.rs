@@ -33,6 +33,7 @@ use cuticle_models::model::{
     check_ranges, Capabilities, Geometry, Input, Model, ModelError, OutputSpec, ParamSpec,
 };
 use cuticle_models::scalar::{Dual, Real};
+use cuticle_models::Dual4;
 use serde::Deserialize;
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
@@ -481,6 +482,31 @@ impl EvalScalar for Dual {
     }
 }
 
+impl EvalScalar for Dual4 {
+    fn eval_model(
+        m: &dyn Model,
+        p: &[Dual4],
+        g: &[Geometry],
+        out: &mut [Dual4],
+    ) -> Result<(), ModelError> {
+        m.eval_dual4(p, g, out)
+    }
+    fn eval_const(
+        m: &dyn Model,
+        p: &[Dual4],
+        g: &[Geometry],
+        out: &mut [Dual4],
+    ) -> Result<(), ModelError> {
+        let pf: Vec<f64> = p.iter().map(|v| v.re).collect();
+        let mut of = vec![0.0; out.len()];
+        m.eval(&pf, g, &mut of)?;
+        for (o, v) in out.iter_mut().zip(of) {
+            *o = Dual4::cst(v);
+        }
+        Ok(())
+    }
+}
+
 impl Model for Composite {
     fn id(&self) -> &'static str {
         self.id
@@ -530,6 +556,14 @@ impl Model for Composite {
         p: &[Dual],
         geoms: &[Geometry],
         out: &mut [Dual],
+    ) -> Result<(), ModelError> {
+        self.eval_generic(p, geoms, out)
+    }
+    fn eval_dual4(
+        &self,
+        p: &[Dual4],
+        geoms: &[Geometry],
+        out: &mut [Dual4],
     ) -> Result<(), ModelError> {
         self.eval_generic(p, geoms, out)
     }

@@ -1215,4 +1215,12 @@ impl Model for ProspectD {
     ) -> Result<(), ModelError> {
         self.eval_t(p, geoms, out)
     }
+    fn eval_dual4(
+        &self,
+        p: &[crate::dualn::Dual4],
+        geoms: &[Geometry],
+        out: &mut [crate::dualn::Dual4],
+    ) -> Result<(), ModelError> {
+        self.eval_t(p, geoms, out)
+    }
 }

@@ -3,18 +3,22 @@
 //! `x = re + Σ_k eps[k]·ε_k` with `ε_j ε_k = 0`. Evaluating a kernel generic over
 //! [`Real`] on `DualN<N>` inputs seeded with unit vectors gives `N` columns of the exact
 //! Jacobian in one pass: the value and every shared intermediate are computed once, where `N`
-//! passes of the one-direction [`Dual`](crate::models::Dual) would recompute them `N` times.
-//! The PROSPECT-D inversion uses `N = 2` per band (the directions `K` and `m = N − 1`, from
-//! which every parameter derivative follows; see the parent module).
+//! passes of the one-direction [`Dual`](crate::scalar::Dual) would recompute them `N` times.
+//! The engine's PROSPECT-D inversion uses `N = 2` per band (the directions `K` and
+//! `m = N − 1`); fits use [`Dual4`] through [`Model::eval_dual4`](crate::model::Model::eval_dual4)
+//! (four Jacobian columns per pass).
 //!
 //! [`Real::eps`] returns one number for the whole derivative part: the L1 norm
 //! `Σ|eps[k]|`. The kernels use `eps()` only to ask "is this a constant?" (`eps() == 0`
 //! skips derivative work), and the norm is zero exactly when every component is, so those
-//! branches behave as with [`Dual`](crate::models::Dual). It is not a derivative value; read
+//! branches behave as with [`Dual`](crate::scalar::Dual). It is not a derivative value; read
 //! [`DualN::eps`] (the field) for those.
 
-use crate::models::Real;
+use crate::scalar::Real;
 use std::ops::{Add, AddAssign, Div, DivAssign, Mul, MulAssign, Neg, Sub, SubAssign};
+
+/// Four directions: the width of [`Model::eval_dual4`](crate::model::Model::eval_dual4).
+pub type Dual4 = DualN<4>;
 
 /// A value with `N` directional derivatives (forward mode).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -58,6 +62,25 @@ impl<const N: usize> Real for DualN<N> {
     #[inline]
     fn eps(self) -> f64 {
         self.eps.iter().map(|e| e.abs()).sum()
+    }
+    #[inline]
+    fn lanes(self) -> Option<[f64; 5]> {
+        if N > 4 {
+            return None;
+        }
+        let mut l = [0.0; 5];
+        l[0] = self.re;
+        l[1..=N].copy_from_slice(&self.eps);
+        Some(l)
+    }
+    #[inline]
+    fn from_lanes(l: [f64; 5]) -> Option<Self> {
+        if N > 4 {
+            return None;
+        }
+        let mut eps = [0.0; N];
+        eps.copy_from_slice(&l[1..=N]);
+        Some(Self::new(l[0], eps))
     }
     #[inline]
     fn chain(self, f0: f64, df: f64) -> Self {
@@ -107,8 +130,9 @@ impl<const N: usize> Div for DualN<N> {
     type Output = Self;
     #[inline]
     fn div(self, o: Self) -> Self {
+        // The value as f64 division rounds it (see `Dual`'s division).
         let inv = 1.0 / o.re;
-        let v = self.re * inv;
+        let v = self.re / o.re;
         let mut eps = [0.0; N];
         for ((e, a), b) in eps.iter_mut().zip(&self.eps).zip(&o.eps) {
             *e = (a - v * b) * inv;
@@ -191,7 +215,7 @@ impl<const N: usize> DivAssign for DualN<N> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::models::Dual;
+    use crate::scalar::Dual;
 
     /// A function of two variables exercising every operation and `chain`-based functions.
     fn g<T: Real>(x: T, y: T) -> T {
