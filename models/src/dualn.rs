@@ -83,6 +83,15 @@ impl<const N: usize> Real for DualN<N> {
         Some(Self::new(l[0], eps))
     }
     #[inline]
+    fn chain_lazy(self, f0: f64, df: impl FnOnce() -> f64) -> Self {
+        // A constant skips g' (as `Dual::chain_lazy`); otherwise exactly `chain`.
+        if self.eps.iter().all(|&e| e == 0.0) {
+            Self::cst(f0)
+        } else {
+            self.chain(f0, df())
+        }
+    }
+    #[inline]
     fn chain(self, f0: f64, df: f64) -> Self {
         // As `Dual::chain`: a zero derivative stays zero even where df is infinite.
         let mut eps = [0.0; N];

@@ -65,7 +65,7 @@ pub trait Real:
     /// Square root.
     fn sqrt(self) -> Self {
         let s = self.re().sqrt();
-        self.chain(s, 0.5 / s)
+        self.chain_lazy(s, || 0.5 / s)
     }
     /// Exponential.
     fn exp(self) -> Self {
@@ -75,11 +75,13 @@ pub trait Real:
     /// Natural logarithm.
     fn ln(self) -> Self {
         let x = self.re();
-        self.chain(x.ln(), 1.0 / x)
+        self.chain_lazy(x.ln(), || 1.0 / x)
     }
     /// Sine (radians).
     fn sin(self) -> Self {
         let x = self.re();
+        // Not lazy: sin and cos of one angle are computed together (one sincos), and kernels
+        // ask for both.
         self.chain(x.sin(), x.cos())
     }
     /// Cosine (radians).
@@ -90,22 +92,22 @@ pub trait Real:
     /// Tangent (radians).
     fn tan(self) -> Self {
         let t = self.re().tan();
-        self.chain(t, 1.0 + t * t)
+        self.chain_lazy(t, || 1.0 + t * t)
     }
     /// Arc sine.
     fn asin(self) -> Self {
         let x = self.re();
-        self.chain(x.asin(), 1.0 / (1.0 - x * x).sqrt())
+        self.chain_lazy(x.asin(), || 1.0 / (1.0 - x * x).sqrt())
     }
     /// Arc cosine.
     fn acos(self) -> Self {
         let x = self.re();
-        self.chain(x.acos(), -1.0 / (1.0 - x * x).sqrt())
+        self.chain_lazy(x.acos(), || -1.0 / (1.0 - x * x).sqrt())
     }
     /// Arc tangent.
     fn atan(self) -> Self {
         let x = self.re();
-        self.chain(x.atan(), 1.0 / (1.0 + x * x))
+        self.chain_lazy(x.atan(), || 1.0 / (1.0 + x * x))
     }
     /// `self^n`, integer power.
     fn powi(self, n: i32) -> Self {
@@ -120,7 +122,7 @@ pub trait Real:
     /// `self^p`, real constant power.
     fn powf(self, p: f64) -> Self {
         let x = self.re();
-        self.chain(x.powf(p), p * x.powf(p - 1.0))
+        self.chain_lazy(x.powf(p), || p * x.powf(p - 1.0))
     }
     /// `self^p`, both varying: exp(p ln self).
     fn powr(self, p: Self) -> Self {
@@ -287,6 +289,16 @@ impl Real for Dual {
         // Avoid 0·∞ = NaN when the derivative part is exactly zero (constant inputs).
         let e = if self.eps == 0.0 { 0.0 } else { df * self.eps };
         Dual::new(f0, e)
+    }
+    #[inline]
+    fn chain_lazy(self, f0: f64, df: impl FnOnce() -> f64) -> Self {
+        // A constant (a geometry angle in a parameter pass) skips g' (e.g. the cosine of a
+        // sine); the result is the same as `chain`'s, derivative exactly 0.
+        if self.eps == 0.0 {
+            Dual::new(f0, 0.0)
+        } else {
+            Dual::new(f0, df() * self.eps)
+        }
     }
     #[inline]
     fn lanes(self) -> Option<[f64; 5]> {
