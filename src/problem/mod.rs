@@ -729,10 +729,15 @@ impl FitProblem {
             .collect();
         // With a free parameter the residuals come from the real parts of its dual pass (the
         // same arithmetic as the value pass), so a value pass is only needed without one.
-        // Free parameters go four to a pass ([`Model::eval_dual4`]: the value and every shared
-        // intermediate once per geometry instead of once per column); a lone one by `Dual`.
+        // With three or more free model parameters they go four to a pass
+        // ([`Model::eval_dual4`]: the value and every shared intermediate once per geometry
+        // instead of once per column); with one or two, one `Dual` pass each, where a part
+        // that a parameter does not reach runs in f64 (measured: the thesis mirror fit, σs and
+        // c(λ) per band, is ~10 % slower with one four-lane pass; the 6-band cross-check fit,
+        // four per band, 1.5–2× faster).
         let first_free = free_params.first().copied();
-        let chunks: Vec<&[usize]> = free_params.chunks(4).collect();
+        let width = if free_params.len() >= 3 { 4 } else { 1 };
+        let chunks: Vec<&[usize]> = free_params.chunks(width).collect();
         let tasks: Vec<(usize, Option<usize>)> = (0..self.groups.len())
             .flat_map(|gi| {
                 let value = first_free.is_none().then_some((gi, None));
