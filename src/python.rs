@@ -389,9 +389,45 @@ fn parse_role(m: &dyn Model, name: &str, spec: &Bound<'_, PyAny>) -> PyResult<Ro
     })
 }
 
+/// A serialisable report as Python objects (dicts, lists, floats, ints, strings, None), as
+/// `json.loads` of its JSON would give (non-finite floats become None), built directly from
+/// the `serde_json` tree: no JSON text is written or parsed (that round trip was ~12 % of a
+/// small fit's `Objective.fit` call).
 fn json_to_py<'py>(py: Python<'py>, v: &impl serde::Serialize) -> PyResult<Bound<'py, PyAny>> {
-    let s = serde_json::to_string(v).map_err(|e| runtime_err(e.to_string()))?;
-    py.import("json")?.call_method1("loads", (s,))
+    let tree = serde_json::to_value(v).map_err(|e| runtime_err(e.to_string()))?;
+    value_to_py(py, &tree)
+}
+
+fn value_to_py<'py>(py: Python<'py>, v: &serde_json::Value) -> PyResult<Bound<'py, PyAny>> {
+    use serde_json::Value;
+    Ok(match v {
+        Value::Null => py.None().into_bound(py),
+        Value::Bool(b) => b.into_pyobject(py)?.to_owned().into_any(),
+        Value::Number(n) => {
+            if let Some(i) = n.as_i64() {
+                i.into_pyobject(py)?.into_any()
+            } else if let Some(u) = n.as_u64() {
+                u.into_pyobject(py)?.into_any()
+            } else {
+                n.as_f64().unwrap_or(f64::NAN).into_pyobject(py)?.into_any()
+            }
+        }
+        Value::String(s) => s.into_pyobject(py)?.into_any(),
+        Value::Array(a) => {
+            let items = a
+                .iter()
+                .map(|x| value_to_py(py, x))
+                .collect::<PyResult<Vec<_>>>()?;
+            PyList::new(py, items)?.into_any()
+        }
+        Value::Object(m) => {
+            let d = PyDict::new(py);
+            for (k, x) in m {
+                d.set_item(k, value_to_py(py, x)?)?;
+            }
+            d.into_any()
+        }
+    })
 }
 
 fn parse_moves(spec: Option<&Bound<'_, PyAny>>) -> PyResult<MoveSet> {
