@@ -6,6 +6,7 @@
 use super::Registry;
 use cuticle_models::model::{eval_with_jacobian, Geometry, Input, Model, ParamSpec};
 use cuticle_models::scalar::Dual;
+use cuticle_models::Dual4;
 use std::sync::Arc;
 
 /// Deterministic 64-bit LCG (Knuth MMIX) → uniform [0, 1).
@@ -193,6 +194,64 @@ fn conformance_every_model_writes_every_output() {
                 "{}: a dual output is left unwritten",
                 m.id()
             );
+            // Four directions at once (the first four parameters): every output written, and
+            // each lane the one-direction pass of its parameter (to rounding), values those
+            // of the f64 pass.
+            let np = p.len().min(4);
+            let p4: Vec<Dual4> = p
+                .iter()
+                .enumerate()
+                .map(|(k, &v)| {
+                    let mut e = [0.0; 4];
+                    if k < np {
+                        e[k] = 1.0;
+                    }
+                    Dual4::new(v, e)
+                })
+                .collect();
+            let (mut z4, mut n4) = (
+                vec![Dual4::new(0.0, [0.0; 4]); n],
+                vec![Dual4::new(f64::NAN, [f64::NAN; 4]); n],
+            );
+            m.eval_dual4(&p4, &geoms, &mut z4).unwrap();
+            m.eval_dual4(&p4, &geoms, &mut n4).unwrap();
+            let qbits = |v: &[Dual4]| {
+                v.iter()
+                    .map(|x| (x.re.to_bits(), x.eps.map(f64::to_bits)))
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(
+                qbits(&z4),
+                qbits(&n4),
+                "{}: a four-lane output is left unwritten",
+                m.id()
+            );
+            for lane in 0..np {
+                let pl: Vec<Dual> = p
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &v)| Dual::new(v, if k == lane { 1.0 } else { 0.0 }))
+                    .collect();
+                m.eval_dual(&pl, &geoms, &mut zd).unwrap();
+                for (i, (a, b)) in z4.iter().zip(&zd).enumerate() {
+                    let tol = 1e-9 * (1.0 + b.eps.abs());
+                    assert!(
+                        (a.eps[lane] - b.eps).abs() <= tol
+                            || (a.eps[lane].is_nan() && b.eps.is_nan()),
+                        "{}: output {i}, lane {lane}: {} vs {}",
+                        m.id(),
+                        a.eps[lane],
+                        b.eps
+                    );
+                    assert!(
+                        (a.re - zero[i]).abs() <= 1e-12 * (1.0 + zero[i].abs()),
+                        "{}: output {i} value {} vs {}",
+                        m.id(),
+                        a.re,
+                        zero[i]
+                    );
+                }
+            }
         }
     }
 }
