@@ -123,18 +123,15 @@ pub fn surface_reflectance<T: Real>(
 /// itself (callgrind, the 6-band cross-check fit: 5 % more instructions with such a memo).
 fn film_memo_dual<T: Real>(n_w: T, d: T, n_sub: T, theta: T, lambda_nm: f64) -> (T, T) {
     use crate::memo::SetMemo;
-    let one_lane = |l: Option<[f64; 5]>| l.filter(|l| l[2..].iter().all(|&e| e == 0.0));
-    let (Some(a), Some(b), Some(c), Some(e)) = (
-        one_lane(n_w.lanes()),
-        one_lane(d.lanes()),
-        one_lane(n_sub.lanes()),
-        one_lane(theta.lanes()),
-    ) else {
-        return surface_reflectance_of(n_w, d, n_sub, theta, lambda_nm);
-    };
+    // At most one derivative lane (f64, Dual): the key's lanes 2.. are then always 0.
     if std::mem::size_of::<T>() > std::mem::size_of::<crate::scalar::Dual>() {
         return surface_reflectance_of(n_w, d, n_sub, theta, lambda_nm);
     }
+    let (Some(a), Some(b), Some(c), Some(e)) =
+        (n_w.lanes(), d.lanes(), n_sub.lanes(), theta.lanes())
+    else {
+        return surface_reflectance_of(n_w, d, n_sub, theta, lambda_nm);
+    };
     use std::cell::RefCell;
     thread_local! {
         // Key [0; 9] (d = 0) never occurs here (d > 0), so the initial entries never match.

@@ -294,13 +294,8 @@ pub trait Model: Send + Sync {
         geoms: &[Geometry],
         out: &mut [Dual4],
     ) -> Result<(), ModelError> {
-        let pf: Vec<f64> = p.iter().map(|v| v.re).collect();
-        let mut of = vec![0.0; out.len()];
-        self.eval(&pf, geoms, &mut of)?;
-        for (o, &v) in out.iter_mut().zip(&of) {
-            *o = Dual4::cst(v);
-        }
-        let mut pd: Vec<Dual> = pf.iter().map(|&v| Dual::new(v, 0.0)).collect();
+        eval_as_constants(self, p, geoms, out)?;
+        let mut pd: Vec<Dual> = p.iter().map(|v| Dual::new(v.re, 0.0)).collect();
         let mut od = vec![Dual::default(); out.len()];
         for k in 0..4 {
             if p.iter().all(|v| v.eps[k] == 0.0) {
@@ -316,6 +311,27 @@ pub trait Model: Send + Sync {
         }
         Ok(())
     }
+}
+
+/// `m` evaluated in f64 at the values of `p`, written to `out` as constants of `T`
+/// (derivative parts 0): the values of a dual pass, or a part of a composite that no
+/// parameter of the pass reaches.
+///
+/// # Errors
+/// As [`Model::eval`].
+pub fn eval_as_constants<T: Real>(
+    m: &(impl Model + ?Sized),
+    p: &[T],
+    geoms: &[Geometry],
+    out: &mut [T],
+) -> Result<(), ModelError> {
+    let pf: Vec<f64> = p.iter().map(|v| v.re()).collect();
+    let mut of = vec![0.0; out.len()];
+    m.eval(&pf, geoms, &mut of)?;
+    for (o, v) in out.iter_mut().zip(of) {
+        *o = T::cst(v);
+    }
+    Ok(())
 }
 
 /// Range check of a parameter vector against specs, naming the parameter, value, range and unit.

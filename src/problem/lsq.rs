@@ -3,7 +3,9 @@
 use super::FitProblem;
 use crate::solve::lm::{EvalError, JacobianPattern, LeastSquaresProblem};
 
-fn check_finite(what: &'static str, v: &[f64]) -> Result<(), EvalError> {
+/// The first non-finite entry of `v` as the LM's `NonFinite` error (`what`: "residual" or
+/// "jacobian"; `index` into `v`).
+pub(super) fn check_finite(what: &'static str, v: &[f64]) -> Result<(), EvalError> {
     match crate::solve::lm::first_non_finite(v) {
         Some(index) => Err(EvalError::NonFinite {
             what,

@@ -26,6 +26,7 @@
 //! start inside the box); [`Unconstrained`] is the same posterior in u = T⁻¹(x) with the
 //! log/logit [`Transform`]s and their ln|dx/du| terms added to the prior.
 
+use super::lsq::check_finite;
 use super::{FitProblem, Loss, Prior, ProblemError, Transform};
 use crate::solve::lm::{
     self, BoundState, Bounds, EvalError, JacobianPattern, LeastSquaresProblem, LmError, LmReport,
@@ -834,14 +835,7 @@ impl LeastSquaresProblem for Objective {
                 .and_then(|p| p.lsq_row(x[j]))
                 .map_or(f64::NAN, |v| v.0);
         }
-        if let Some(i) = r.iter().position(|v| !v.is_finite()) {
-            return Err(EvalError::NonFinite {
-                what: "residual",
-                index: i,
-                value: r[i],
-            });
-        }
-        Ok(())
+        check_finite("residual", r)
     }
     fn jacobian(&self, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> Result<(), EvalError> {
         let m = self.n_observations();
@@ -860,8 +854,7 @@ impl LeastSquaresProblem for Objective {
         if nf == n && self.loss == Loss::Linear && self.prior_rows.is_empty() {
             // Plain least squares (no noise column, loss or prior rows): the problem's
             // residuals and Jacobian are the objective's, written in place.
-            self.problem.residuals_jacobian(x, r, jac)?;
-            return check_finite(r, jac);
+            return LeastSquaresProblem::jacobian(&self.problem, x, r, jac);
         }
         let mut jf = vec![0.0; m * nf];
         self.problem
@@ -886,7 +879,8 @@ impl LeastSquaresProblem for Objective {
             r[m + q] = v;
             jac[(m + q) * n + j] = d;
         }
-        check_finite(r, jac)
+        check_finite("residual", r)?;
+        check_finite("jacobian", jac)
     }
     fn param_name(&self, i: usize) -> String {
         self.names[i].clone()
@@ -1045,24 +1039,4 @@ fn assert_send_sync() {
     is::<Objective>();
     is::<Unconstrained<'static>>();
     is::<ObjectiveFit>();
-}
-
-/// The first non-finite residual, else the first non-finite Jacobian entry (row-major index),
-/// as the error the LM reports.
-fn check_finite(r: &[f64], jac: &[f64]) -> Result<(), EvalError> {
-    if let Some(i) = r.iter().position(|v| !v.is_finite()) {
-        return Err(EvalError::NonFinite {
-            what: "residual",
-            index: i,
-            value: r[i],
-        });
-    }
-    if let Some(i) = jac.iter().position(|v| !v.is_finite()) {
-        return Err(EvalError::NonFinite {
-            what: "jacobian",
-            index: i,
-            value: jac[i],
-        });
-    }
-    Ok(())
 }

@@ -30,7 +30,8 @@
 
 use super::RegistryError;
 use cuticle_models::model::{
-    check_ranges, Capabilities, Geometry, Input, Model, ModelError, OutputSpec, ParamSpec,
+    check_ranges, eval_as_constants, Capabilities, Geometry, Input, Model, ModelError, OutputSpec,
+    ParamSpec,
 };
 use cuticle_models::scalar::{Dual, Real};
 use cuticle_models::Dual4;
@@ -444,11 +445,19 @@ trait EvalScalar: Real {
         g: &[Geometry],
         out: &mut [Self],
     ) -> Result<(), ModelError> {
-        Self::eval_model(m, p, g, out)
+        eval_as_constants(m, p, g, out)
     }
 }
 impl EvalScalar for f64 {
     fn eval_model(
+        m: &dyn Model,
+        p: &[f64],
+        g: &[Geometry],
+        out: &mut [f64],
+    ) -> Result<(), ModelError> {
+        m.eval(p, g, out)
+    }
+    fn eval_const(
         m: &dyn Model,
         p: &[f64],
         g: &[Geometry],
@@ -466,20 +475,6 @@ impl EvalScalar for Dual {
     ) -> Result<(), ModelError> {
         m.eval_dual(p, g, out)
     }
-    fn eval_const(
-        m: &dyn Model,
-        p: &[Dual],
-        g: &[Geometry],
-        out: &mut [Dual],
-    ) -> Result<(), ModelError> {
-        let pf: Vec<f64> = p.iter().map(|v| v.re).collect();
-        let mut of = vec![0.0; out.len()];
-        m.eval(&pf, g, &mut of)?;
-        for (o, v) in out.iter_mut().zip(of) {
-            *o = Dual::new(v, 0.0);
-        }
-        Ok(())
-    }
 }
 
 impl EvalScalar for Dual4 {
@@ -490,20 +485,6 @@ impl EvalScalar for Dual4 {
         out: &mut [Dual4],
     ) -> Result<(), ModelError> {
         m.eval_dual4(p, g, out)
-    }
-    fn eval_const(
-        m: &dyn Model,
-        p: &[Dual4],
-        g: &[Geometry],
-        out: &mut [Dual4],
-    ) -> Result<(), ModelError> {
-        let pf: Vec<f64> = p.iter().map(|v| v.re).collect();
-        let mut of = vec![0.0; out.len()];
-        m.eval(&pf, g, &mut of)?;
-        for (o, v) in out.iter_mut().zip(of) {
-            *o = Dual4::cst(v);
-        }
-        Ok(())
     }
 }
 
