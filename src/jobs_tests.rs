@@ -254,3 +254,106 @@ fn fit_other_solvers_report_point_estimates_and_lbfgs_meets_lm() {
     assert!(nm.chi2.is_finite() && nm.chi2 >= lm.chi2 * (1.0 - 1e-9));
     assert_eq!(nm.predicted.len(), nm.n_obs);
 }
+
+/// A PROSPECT-D leaf (N 1.6, Cab 45, Cw 0.012, Cm 0.005) at 400–2500 nm with smooth noise:
+/// AR(1) along wavelength, lag-1 ρ = `rho`, marginal sd 0.004 (seeded), as R and T observations.
+fn prospect_leaf_ar1(rho: f64, seed: u64) -> (Arc<dyn Model>, Vec<crate::problem::Observation>) {
+    let m = Registry::builtin().unwrap().get("prospect_d").unwrap();
+    let names: Vec<&str> = m.params().iter().map(|s| s.name).collect();
+    let mut p: Vec<f64> = m.params().iter().map(|s| s.default).collect();
+    for (k, v) in [("n", 1.6), ("cab", 45.0), ("cw", 0.012), ("cm", 0.005)] {
+        p[names.iter().position(|n| *n == k).unwrap()] = v;
+    }
+    let geoms: Vec<Geometry> = (400..=2500)
+        .map(|w| Geometry {
+            wavelength_nm: w as f64,
+            ..Default::default()
+        })
+        .collect();
+    let no = m.outputs().len();
+    let mut out = vec![0.0; geoms.len() * no];
+    m.eval(&p, &geoms, &mut out).unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let sd = 0.004;
+    let mut obs = Vec::new();
+    for o in 0..2 {
+        let z0: f64 = StandardNormal.sample(&mut rng);
+        let mut e = sd * z0;
+        for (g, geom) in geoms.iter().enumerate() {
+            if g > 0 {
+                let z: f64 = StandardNormal.sample(&mut rng);
+                e = rho * e + (1.0 - rho * rho).sqrt() * sd * z;
+            }
+            obs.push(crate::problem::Observation {
+                geom: *geom,
+                output: o,
+                value: out[g * no + o] + e,
+                sigma: sd,
+            });
+        }
+    }
+    (m, obs)
+}
+
+#[test]
+fn ar1_residual_correlation_is_measured_reported_and_widens_the_posterior() {
+    let rho = 0.98;
+    let (m, obs) = prospect_leaf_ar1(rho, 5);
+    let spec = |rc| SampleSpec {
+        fit: FitSpec {
+            free: ["n", "cab", "cw", "cm"].map(String::from).to_vec(),
+            start: vec![
+                ("n".into(), 1.5),
+                ("cab".into(), 40.0),
+                ("cw".into(), 0.01),
+                ("cm".into(), 0.006),
+            ],
+            ..Default::default()
+        },
+        max_steps: 3000,
+        seed: 3,
+        residual_correlation: rc,
+        ..SampleSpec::default()
+    };
+    use crate::sample::ResidualCorrelation as Rc;
+    let white = sample(m.clone(), obs.clone(), &spec(Rc::White)).unwrap();
+    let ar1 = sample(m, obs, &spec(Rc::Ar1)).unwrap();
+    let f_true = ((1.0 + rho) / (1.0 - rho)).sqrt();
+    for r in [&white, &ar1] {
+        assert_eq!(r.output_correlation.len(), 2);
+        for c in &r.output_correlation {
+            assert_eq!(c.pairs, 2100, "{c:?}");
+            assert!((c.rho - rho).abs() < 0.01, "{c:?}");
+            assert!((c.factor / f_true - 1.0).abs() < 0.3, "{c:?}");
+        }
+    }
+    // Independent residuals: not applied, and the report says the intervals are too narrow.
+    assert!(white.output_correlation.iter().all(|c| !c.applied));
+    assert!(
+        white
+            .warnings
+            .iter()
+            .any(|w| w.contains("correlated along wavelength")),
+        "{:?}",
+        white.warnings
+    );
+    // AR(1): applied, no such warning, and the posterior is wider by about the factor.
+    assert!(ar1.output_correlation.iter().all(|c| c.applied));
+    assert!(!ar1
+        .warnings
+        .iter()
+        .any(|w| w.contains("correlated along wavelength")));
+    let f = ar1.output_correlation[0].factor;
+    for name in ["cab", "cw", "cm"] {
+        let sd =
+            |r: &crate::sample::SampleReport| r.params.iter().find(|p| p.name == name).unwrap().sd;
+        let ratio = sd(&ar1) / sd(&white);
+        assert!(
+            (ratio / f - 1.0).abs() < 0.3,
+            "{name}: sd ratio {ratio} vs factor {f}"
+        );
+    }
+    // The wider posterior still holds the truth.
+    let cab = ar1.params.iter().find(|p| p.name == "cab").unwrap();
+    assert!(cab.q025 < 45.0 && 45.0 < cab.q975, "{cab:?}");
+}

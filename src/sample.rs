@@ -99,6 +99,131 @@ pub struct SampleSpec {
     pub progress: bool,
     /// Ensemble moves (default [`MoveSet::de_snooker`]).
     pub moves: MoveSet,
+    /// How the likelihood treats residuals that are correlated along wavelength (default
+    /// independent; see [`ResidualCorrelation`]).
+    pub residual_correlation: ResidualCorrelation,
+}
+
+/// The likelihood's treatment of residuals that are correlated along a spectrum.
+///
+/// A model's misfit of a measured spectrum is rarely white: PROSPECT-D's residual on a real
+/// leaf is smooth over hundreds of nm (lag-1 autocorrelation ρ ≈ 0.99 at 1 nm on ANGERS), so an
+/// independent-residual likelihood over 2000 bands counts each piece of information ~(1+ρ)/(1−ρ)
+/// times and its credible intervals are too narrow by √((1+ρ)/(1−ρ)). With [`Ar1`], each
+/// output's σ is scaled by that factor, ρ being the lag-1 autocorrelation of the output's
+/// weighted residuals at the LM mode between neighbouring wavelengths of one geometry (the
+/// variance of a least-squares estimate under AR(1) errors with a smooth design; Bartlett's
+/// effective sample size n(1−ρ)/(1+ρ)). ρ is taken in [0, 0.999] (negative correlation does
+/// not narrow the intervals) and the factor is at most √n (an output's n residuals count as at
+/// least one independent observation). The mode is then refitted (the outputs' relative weights change).
+///
+/// [`Ar1`]: ResidualCorrelation::Ar1
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ResidualCorrelation {
+    /// Independent residuals: the σ as given. The report still measures ρ and warns when the
+    /// intervals are too narrow by more than 2×.
+    #[default]
+    White,
+    /// σ of each output scaled by √((1+ρ)/(1−ρ)).
+    Ar1,
+}
+
+impl ResidualCorrelation {
+    /// Parse `white` or `ar1`.
+    ///
+    /// # Errors
+    /// The accepted names, in words.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "white" | "independent" => Ok(Self::White),
+            "ar1" => Ok(Self::Ar1),
+            other => Err(format!(
+                "residual correlation `{other}`: give `white` (independent residuals) or `ar1` \
+                 (σ scaled by √((1+ρ)/(1−ρ)) per output)"
+            )),
+        }
+    }
+}
+
+/// The measured correlation of one output's residuals at the LM mode (see
+/// [`ResidualCorrelation`]).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct OutputCorrelation {
+    /// Model output name.
+    pub output: String,
+    /// Neighbouring-wavelength pairs the estimate used.
+    pub pairs: usize,
+    /// Lag-1 autocorrelation of the weighted residuals (NaN with fewer than 10 pairs).
+    pub rho: f64,
+    /// √((1+ρ)/(1−ρ)) with ρ in [0, 0.999], at most √(residuals of the output); 1 without an
+    /// estimate.
+    pub factor: f64,
+    /// Whether σ was scaled by `factor`.
+    pub applied: bool,
+}
+
+/// Fewest neighbouring-wavelength pairs for a ρ estimate.
+const MIN_RHO_PAIRS: usize = 10;
+
+/// Lag-1 autocorrelation per output of the weighted residuals `r` of `obs`: observations
+/// grouped by output and geometry, ordered by wavelength; ρ = Σ rₖ rₖ₊₁ / Σ rₖ², the numerator
+/// over pairs of neighbouring wavelengths within one geometry, the denominator over every
+/// residual of the output (the usual estimator, |ρ| ≤ 1; residuals at an LM mode have mean
+/// ≈ 0 per output). Returns (output index, residuals, pairs, ρ) for every output observed.
+pub fn residual_lag1(obs: &[Observation], r: &[f64]) -> Vec<(usize, usize, usize, f64)> {
+    let mut idx: Vec<usize> = (0..obs.len().min(r.len())).collect();
+    let key = |i: usize| {
+        let g = &obs[i].geom;
+        (obs[i].output, g.theta_i, g.theta_r, g.phi, g.wavelength_nm)
+    };
+    idx.sort_by(|&a, &b| {
+        key(a)
+            .partial_cmp(&key(b))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    let mut out: Vec<(usize, usize, usize, f64)> = Vec::new();
+    let (mut num, mut den, mut pairs, mut n) = (0.0, 0.0, 0usize, 0usize);
+    for (k, &i) in idx.iter().enumerate() {
+        let o = obs[i].output;
+        n += 1;
+        if r[i].is_finite() {
+            den += r[i] * r[i];
+        }
+        let next = idx.get(k + 1).copied();
+        if let Some(j) = next {
+            let (a, b) = (&obs[i].geom, &obs[j].geom);
+            let same_spectrum = obs[j].output == o
+                && a.theta_i == b.theta_i
+                && a.theta_r == b.theta_r
+                && a.phi == b.phi
+                && b.wavelength_nm > a.wavelength_nm;
+            if same_spectrum && r[i].is_finite() && r[j].is_finite() {
+                num += r[i] * r[j];
+                pairs += 1;
+            }
+        }
+        if next.is_none_or(|j| obs[j].output != o) {
+            let rho = if pairs >= MIN_RHO_PAIRS && den > 0.0 {
+                num / den
+            } else {
+                f64::NAN
+            };
+            out.push((o, n, pairs, rho));
+            (num, den, pairs, n) = (0.0, 0.0, 0, 0);
+        }
+    }
+    out
+}
+
+/// √((1+ρ)/(1−ρ)) with ρ in [0, 0.999], and at most √n: an output's `n` residuals count as at
+/// least one independent observation (n_eff = n(1−ρ)/(1+ρ) ≥ 1). 1 for NaN.
+pub fn ar1_factor(rho: f64, n: usize) -> f64 {
+    if rho.is_nan() {
+        return 1.0;
+    }
+    let p = rho.clamp(0.0, 0.999);
+    ((1.0 + p) / (1.0 - p)).sqrt().min((n.max(1) as f64).sqrt())
 }
 
 impl Default for SampleSpec {
@@ -115,6 +240,7 @@ impl Default for SampleSpec {
             resume: false,
             progress: false,
             moves: MoveSet::de_snooker(),
+            residual_correlation: ResidualCorrelation::White,
         }
     }
 }
@@ -220,6 +346,11 @@ pub struct SampleReport {
     pub seconds: f64,
     /// Files written.
     pub files: Vec<String>,
+    /// The likelihood's treatment of correlated residuals, and the correlation measured per
+    /// output at the mode.
+    pub residual_correlation: ResidualCorrelation,
+    /// Per output: lag-1 autocorrelation of the residuals at the mode and the σ factor.
+    pub output_correlation: Vec<OutputCorrelation>,
     /// Parameter names, in the order of `draws`.
     #[serde(skip)]
     pub names: Vec<String>,
@@ -268,6 +399,21 @@ impl SampleReport {
             },
             self.stop_reason
         ));
+        for c in &self.output_correlation {
+            s.push_str(&format!(
+                "residuals of `{}`: lag-1 ρ = {:.4} over {} wavelength pairs at the mode; σ factor \
+                 √((1+ρ)/(1−ρ)) = {:.2} {}\n",
+                c.output,
+                c.rho,
+                c.pairs,
+                c.factor,
+                if c.applied {
+                    "applied (--residual-correlation ar1)"
+                } else {
+                    "not applied (independent residuals)"
+                }
+            ));
+        }
         for w in &self.warnings {
             s.push_str(&format!("warning: {w}\n"));
         }
@@ -955,10 +1101,15 @@ pub fn sample(
     spec: &SampleSpec,
 ) -> Result<SampleReport, SampleError> {
     let t0 = std::time::Instant::now();
-    let mut obj = Objective::new(problem(model.clone(), obs, &spec.fit)?);
-    for (name, prior) in &spec.priors {
-        obj = obj.with_prior(name, *prior)?;
-    }
+    let build = |obs: Vec<Observation>| -> Result<Objective, SampleError> {
+        let mut obj = Objective::new(problem(model.clone(), obs, &spec.fit)?);
+        for (name, prior) in &spec.priors {
+            obj = obj.with_prior(name, *prior)?;
+        }
+        Ok(obj)
+    };
+    let keep = (spec.residual_correlation == ResidualCorrelation::Ar1).then(|| obs.clone());
+    let mut obj = build(obs)?;
     let dim = obj.dim();
     let names: Vec<String> = obj.names().to_vec();
     let nw = spec.walkers.unwrap_or((4 * dim).max(32));
@@ -981,7 +1132,41 @@ pub fn sample(
         });
     }
     // The mode by LM: the start of the walkers and the reference in the report.
-    let mode = obj.fit(None, &LmSettings::default())?;
+    let mut mode = obj.fit(None, &LmSettings::default())?;
+    let mut r = vec![0.0; obj.n_observations()];
+    obj.residuals(&mode.report.x, &mut r)?;
+    let outputs = model.outputs();
+    let mut output_correlation: Vec<OutputCorrelation> =
+        residual_lag1(obj.problem().observations(), &r)
+            .into_iter()
+            .map(|(o, n, pairs, rho)| OutputCorrelation {
+                output: outputs
+                    .get(o)
+                    .map_or_else(|| o.to_string(), |s| s.name.to_string()),
+                pairs,
+                rho,
+                factor: ar1_factor(rho, n),
+                applied: false,
+            })
+            .collect();
+    if let Some(mut obs) = keep {
+        // Scale each output's σ, rebuild the objective and refit the mode from the first one.
+        let by_output: Vec<(usize, f64)> = residual_lag1(obj.problem().observations(), &r)
+            .into_iter()
+            .map(|(o, n, _, rho)| (o, ar1_factor(rho, n)))
+            .collect();
+        for ob in &mut obs {
+            if let Some(&(_, f)) = by_output.iter().find(|(o, _)| *o == ob.output) {
+                ob.sigma *= f;
+            }
+        }
+        for c in &mut output_correlation {
+            c.applied = true;
+        }
+        let x_first = mode.report.x.clone();
+        obj = build(obs)?;
+        mode = obj.fit(Some(&x_first), &LmSettings::default())?;
+    }
     let x0 = mode.report.x.clone();
     let stderr: Vec<Option<f64>> = mode.report.params.iter().map(|p| p.stderr).collect();
     let (lo, hi) = (obj.lower().to_vec(), obj.upper().to_vec());
@@ -1142,6 +1327,17 @@ pub fn sample(
     let acceptance = sampler.acceptance_fraction();
     let summary = summarize(&kept, &acceptance);
     let mut warnings: Vec<String> = summary.warnings.iter().map(|w| w.to_string()).collect();
+    for c in output_correlation
+        .iter()
+        .filter(|c| !c.applied && c.factor > 2.0)
+    {
+        warnings.push(format!(
+            "residuals of `{}` are correlated along wavelength (lag-1 ρ = {:.3} at the mode): \
+             with independent residuals the credible intervals are too narrow by about {:.1}×; \
+             `--residual-correlation ar1` scales σ to account for it",
+            c.output, c.rho, c.factor
+        ));
+    }
     let mut params = Vec::with_capacity(dim);
     for (k, ps) in summary.params.iter().enumerate() {
         let mut v = kept.column(k);
@@ -1205,6 +1401,8 @@ pub fn sample(
         log_posterior_mode: mode.log_posterior,
         seconds: t0.elapsed().as_secs_f64(),
         files: Vec::new(),
+        residual_correlation: spec.residual_correlation,
+        output_correlation,
         names: names.clone(),
         draws: Some(all),
     };
@@ -1220,4 +1418,106 @@ pub fn sample(
         write_atomic(&sp, json.as_bytes())?;
     }
     Ok(report)
+}
+
+#[cfg(test)]
+mod correlation_tests {
+    use super::{ar1_factor, residual_lag1, ResidualCorrelation};
+    use crate::problem::Observation;
+    use cuticle_models::model::Geometry;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+
+    #[test]
+    fn lag1_is_per_output_and_geometry_in_wavelength_order() {
+        // Two outputs × two view angles × 3000 bands of AR(1) residuals with ρ = 0.9 (output 0)
+        // and independent ones (output 1), given in scrambled order.
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let mut items = Vec::new();
+        for (o, rho) in [(0usize, 0.9), (1, 0.0)] {
+            for th in [0.1, 0.5] {
+                let mut e = 0.0;
+                for k in 0..3000 {
+                    let z: f64 = StandardNormal.sample(&mut rng);
+                    e = rho * e + (1.0f64 - rho * rho).sqrt() * z;
+                    let geom = Geometry {
+                        theta_r: th,
+                        wavelength_nm: 400.0 + k as f64,
+                        ..Default::default()
+                    };
+                    items.push((
+                        Observation {
+                            geom,
+                            output: o,
+                            value: 0.0,
+                            sigma: 1.0,
+                        },
+                        e,
+                    ));
+                }
+            }
+        }
+        // A fixed scramble (a stride coprime with the length).
+        let n = items.len();
+        let order: Vec<usize> = (0..n).map(|i| (i * 7919) % n).collect();
+        let obs: Vec<Observation> = order.iter().map(|&i| items[i].0).collect();
+        let r: Vec<f64> = order.iter().map(|&i| items[i].1).collect();
+        let got = residual_lag1(&obs, &r);
+        assert_eq!(got.len(), 2);
+        // 2 geometries × 2999 pairs each: no pair across the two view angles.
+        assert_eq!((got[0].0, got[0].1, got[0].2), (0, 6000, 5998));
+        assert_eq!((got[1].0, got[1].1, got[1].2), (1, 6000, 5998));
+        assert!((got[0].3 - 0.9).abs() < 0.02, "{got:?}");
+        assert!(got[1].3.abs() < 0.04, "{got:?}");
+        // Too few pairs: no estimate.
+        assert!(residual_lag1(&obs[..3], &r[..3])
+            .iter()
+            .all(|g| g.3.is_nan()));
+        // A residual that only trends (a straight line over a short window) stays ≤ 1.
+        let line: Vec<Observation> = (0..21)
+            .map(|k| Observation {
+                geom: Geometry {
+                    wavelength_nm: 700.0 + k as f64,
+                    ..Default::default()
+                },
+                output: 0,
+                value: 0.0,
+                sigma: 1.0,
+            })
+            .collect();
+        let trend: Vec<f64> = (0..21).map(|k| 1.0 + 0.1 * k as f64).collect();
+        let g = residual_lag1(&line, &trend);
+        assert!(g[0].3 > 0.8 && g[0].3 <= 1.0, "{g:?}");
+    }
+
+    #[test]
+    fn ar1_factor_is_the_effective_sample_size_ratio_clamped() {
+        let n = 1_000_000;
+        assert_eq!(ar1_factor(0.0, n), 1.0);
+        assert_eq!(ar1_factor(-0.5, n), 1.0);
+        assert_eq!(ar1_factor(f64::NAN, n), 1.0);
+        assert!((ar1_factor(0.99, n) - 199f64.sqrt()).abs() < 1e-12);
+        assert_eq!(ar1_factor(1.0, n), ar1_factor(0.999, n));
+        assert!((ar1_factor(0.999, n) - 1999f64.sqrt()).abs() < 1e-9);
+        // At most √n: 21 bands count as at least one observation.
+        assert!((ar1_factor(0.999, 21) - 21f64.sqrt()).abs() < 1e-12);
+        assert!((ar1_factor(0.5, 21) - 3f64.sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn residual_correlation_parses_by_name() {
+        assert_eq!(
+            ResidualCorrelation::parse("AR1"),
+            Ok(ResidualCorrelation::Ar1)
+        );
+        assert_eq!(
+            ResidualCorrelation::parse("white"),
+            Ok(ResidualCorrelation::White)
+        );
+        let e = ResidualCorrelation::parse("ar2").unwrap_err();
+        assert!(
+            e.contains("`ar2`") && e.contains("white") && e.contains("ar1"),
+            "{e}"
+        );
+    }
 }

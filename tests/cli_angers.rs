@@ -51,6 +51,7 @@ fn posterior_refuses_bad_settings_and_runs_on_two_leaves() {
         (&["--merit", "lsq"][..], "--merit"),
         (&["--steps", "10"][..], "--steps 10"),
         (&["--tau-factor=-1"][..], "--tau-factor -1"),
+        (&["--residual-correlation", "ar2"][..], "`ar2`"),
     ] {
         let mut args = vec!["validate", "angers", "--data", d, "--posterior"];
         args.extend_from_slice(extra);
@@ -69,6 +70,8 @@ fn posterior_refuses_bad_settings_and_runs_on_two_leaves() {
         "1700:2400",
         "--steps",
         "1500",
+        "--residual-correlation",
+        "ar1",
         "--quiet",
         "--out",
         leaves.to_str().unwrap(),
@@ -90,13 +93,22 @@ fn posterior_refuses_bad_settings_and_runs_on_two_leaves() {
     let rows: Vec<&str> = table.lines().filter(|l| !l.starts_with('#')).collect();
     assert_eq!(rows.len(), 3, "{table}");
     let head: Vec<&str> = rows[0].split(',').collect();
-    let cw = head.iter().position(|h| *h == "cw_median").unwrap();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let (cw, rho, fac) = (col("cw_median"), col("rho_r"), col("sigma_factor_r"));
     for r in &rows[1..] {
         let cells: Vec<&str> = r.split(',').collect();
         assert_eq!(cells.len(), head.len(), "{r}");
         let v: f64 = cells[cw].parse().unwrap();
         assert!(v > 1.0 && v < 60.0, "EWT median {v} mg cm⁻²");
+        // PROSPECT-D's misfit of a real leaf is smooth: strongly correlated, σ widened.
+        let (rho, fac): (f64, f64) = (cells[rho].parse().unwrap(), cells[fac].parse().unwrap());
+        assert!(rho > 0.5 && rho < 1.0, "ρ_R {rho}");
+        assert!(
+            (fac - ((1.0 + rho) / (1.0 - rho)).sqrt()).abs() < 1e-2 * fac,
+            "{fac} vs ρ {rho}"
+        );
     }
+    assert!(out.contains("AR(1) residuals"), "{out}");
     let s = std::fs::read_to_string(&summary).unwrap();
     assert!(s.lines().any(|l| l.starts_with("EWT,1700-2400,2,")), "{s}");
     // No temporary file is left beside the outputs.

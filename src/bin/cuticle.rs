@@ -214,6 +214,11 @@ enum Cmd {
         /// Burn-in steps (default 2τ, at least 10 % of the run).
         #[arg(long)]
         burn: Option<u64>,
+        /// Residuals along wavelength: `white` (independent, σ as given) or `ar1` (each
+        /// output's σ scaled by √((1+ρ)/(1−ρ)), ρ the lag-1 autocorrelation of its residuals at
+        /// the mode: honest intervals when the model's misfit is smooth, as PROSPECT-D's is).
+        #[arg(long, default_value = "white", value_name = "white|ar1")]
+        residual_correlation: String,
         /// Seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -543,6 +548,10 @@ enum ValidateCmd {
         /// Posterior: base seed (leaf i, configuration c uses SEED + 16·i + c).
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Posterior: `white` (independent residuals) or `ar1` (each face's σ scaled by
+        /// √((1+ρ)/(1−ρ)), ρ the lag-1 autocorrelation of its residuals at the mode).
+        #[arg(long, default_value = "white", value_name = "white|ar1")]
+        residual_correlation: String,
         /// Posterior: no progress bar.
         #[arg(long)]
         quiet: bool,
@@ -993,6 +1002,7 @@ fn run(cli: Cli) -> Result<()> {
             tau_factor,
             moves,
             burn,
+            residual_correlation,
             seed,
             chains,
             resume,
@@ -1045,7 +1055,18 @@ fn run(cli: Cli) -> Result<()> {
                 progress: !quiet && std::io::IsTerminal::is_terminal(&std::io::stderr()),
                 moves: cuticle::solve::mcmc::MoveSet::parse(&moves)
                     .map_err(|e| anyhow::anyhow!("--moves {moves}: {e}"))?,
+                residual_correlation: cuticle::sample::ResidualCorrelation::parse(
+                    &residual_correlation,
+                )
+                .map_err(|e| anyhow::anyhow!("--residual-correlation: {e}"))?,
             };
+            if tempering && spec.residual_correlation != cuticle::sample::ResidualCorrelation::White
+            {
+                anyhow::bail!(
+                    "--residual-correlation {residual_correlation} is not available with \
+                     --tempering (the tempered run uses the σ as given); drop one of the two"
+                );
+            }
             if tempering {
                 let spec = cuticle::sample::SampleSpec {
                     max_steps: tempering_steps,
@@ -1343,6 +1364,7 @@ fn run(cli: Cli) -> Result<()> {
                     steps,
                     tau_factor,
                     seed,
+                    residual_correlation,
                     quiet,
                 },
         } => {
@@ -1387,6 +1409,10 @@ fn run(cli: Cli) -> Result<()> {
                     max_steps: steps,
                     tau_factor,
                     seed,
+                    residual_correlation: cuticle::sample::ResidualCorrelation::parse(
+                        &residual_correlation,
+                    )
+                    .map_err(|e| anyhow::anyhow!("--residual-correlation: {e}"))?,
                 };
                 let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
                 let bar = cuticle::acquire::ProgressBar::new("sampling leaves", tty && !quiet);

@@ -46,6 +46,12 @@ type PassOutput = (Vec<f64>, Vec<f64>);
 /// A per-thread scratch buffer (see [`with_scratch`]).
 pub(crate) type ScratchCell = std::cell::RefCell<Vec<f64>>;
 
+thread_local! {
+    /// The model's output block of [`FitProblem`]'s f64 passes: a per-thread buffer reused
+    /// across calls (samplers evaluate once per proposal).
+    static MODEL_OUT: ScratchCell = const { std::cell::RefCell::new(Vec::new()) };
+}
+
 /// Run `f` on the per-thread buffer `cell` (contents unspecified; `f` sizes it), or on a fresh
 /// one when the buffer is already in use further up this thread's stack. Hot per-proposal
 /// paths use it because a fresh full-spectrum block (> 128 KiB) is an mmap with page faults
@@ -168,6 +174,14 @@ struct Group {
     /// (observation index, position in the group's model output block = geometry slot ·
     /// n_outputs + output index).
     obs: Vec<(usize, usize)>,
+    /// The same observations as three aligned columns (output-block position, value, 1/σ):
+    /// the sum of squares streams them without touching observation order.
+    /// Sorted by position; `dense` when the positions are exactly 0, 1, …, block length − 1
+    /// (every output at every geometry observed once), so no gather is needed.
+    at: Vec<usize>,
+    val: Vec<f64>,
+    inv_sigma: Vec<f64>,
+    dense: bool,
 }
 
 /// A bound least-squares problem over one model.
@@ -383,8 +397,18 @@ impl FitProblem {
             }
             sources[k] = Source::Tied { of, factor: f };
         }
-        let value = obs.iter().map(|o| o.value).collect();
-        let inv_sigma = obs.iter().map(|o| 1.0 / o.sigma).collect();
+        let value: Vec<f64> = obs.iter().map(|o| o.value).collect();
+        let inv_sigma: Vec<f64> = obs.iter().map(|o| 1.0 / o.sigma).collect();
+        let n_out = model.outputs().len();
+        for g in &mut groups {
+            let mut by_at = g.obs.clone();
+            by_at.sort_unstable_by_key(|&(_, at)| at);
+            g.at = by_at.iter().map(|&(_, at)| at).collect();
+            g.val = by_at.iter().map(|&(i, _)| value[i]).collect();
+            g.inv_sigma = by_at.iter().map(|&(i, _)| inv_sigma[i]).collect();
+            g.dense = g.at.len() == g.geoms.len() * n_out
+                && g.at.iter().enumerate().all(|(k, &at)| k == at);
+        }
         Ok(FitProblem {
             model,
             obs,
@@ -573,12 +597,7 @@ impl FitProblem {
     fn eval_picked(&self, x: &[f64], pred: &mut [f64], residual: bool) -> Result<(), ModelError> {
         self.check_len(x, pred.len(), "predict")?;
         let n_out = self.model.outputs().len();
-        // The model's output block is a per-thread buffer reused across calls (samplers call
-        // this once per proposal).
-        thread_local! {
-            static OUT: ScratchCell = const { std::cell::RefCell::new(Vec::new()) };
-        }
-        with_scratch(&OUT, |out| {
+        with_scratch(&MODEL_OUT, |out| {
             for (gi, g) in self.groups.iter().enumerate() {
                 let p = self.model_params(x, gi);
                 self.model.check_params(&p)?;
@@ -597,6 +616,62 @@ impl FitProblem {
                 }
             }
             Ok(())
+        })
+    }
+
+    /// Σ rᵢ², the weighted residuals' sum of squares, without storing the residuals: the
+    /// samplers' Gaussian log-likelihood needs nothing else. Summed group by group in four
+    /// running sums (so its last bits may differ from summing [`FitProblem::residuals`]).
+    ///
+    /// # Errors
+    /// As [`FitProblem::predict`].
+    pub fn sum_sq_residuals(&self, x: &[f64]) -> Result<f64, ModelError> {
+        self.check_len(x, self.obs.len(), "sum_sq_residuals")?;
+        let n_out = self.model.outputs().len();
+        with_scratch(&MODEL_OUT, |out| {
+            let mut lanes = [0.0f64; 4];
+            for (gi, g) in self.groups.iter().enumerate() {
+                let p = self.model_params(x, gi);
+                self.model.check_params(&p)?;
+                out.resize(g.geoms.len() * n_out, 0.0);
+                self.model.eval(&p, &g.geoms, out)?;
+                if g.dense {
+                    let (o4, v4, s4) = (
+                        out.chunks_exact(4),
+                        g.val.chunks_exact(4),
+                        g.inv_sigma.chunks_exact(4),
+                    );
+                    let (ot, vt, st) = (o4.remainder(), v4.remainder(), s4.remainder());
+                    for ((o, v), s) in o4.zip(v4).zip(s4) {
+                        for l in 0..4 {
+                            let r = (o[l] - v[l]) * s[l];
+                            lanes[l] += r * r;
+                        }
+                    }
+                    for ((o, v), s) in ot.iter().zip(vt).zip(st) {
+                        let r = (o - v) * s;
+                        lanes[0] += r * r;
+                    }
+                } else {
+                    let (a4, v4, s4) = (
+                        g.at.chunks_exact(4),
+                        g.val.chunks_exact(4),
+                        g.inv_sigma.chunks_exact(4),
+                    );
+                    let (at, vt, st) = (a4.remainder(), v4.remainder(), s4.remainder());
+                    for ((a, v), s) in a4.zip(v4).zip(s4) {
+                        for l in 0..4 {
+                            let r = (out[a[l]] - v[l]) * s[l];
+                            lanes[l] += r * r;
+                        }
+                    }
+                    for ((&a, v), s) in at.iter().zip(vt).zip(st) {
+                        let r = (out[a] - v) * s;
+                        lanes[0] += r * r;
+                    }
+                }
+            }
+            Ok((lanes[0] + lanes[1]) + (lanes[2] + lanes[3]))
         })
     }
 

@@ -456,12 +456,8 @@ impl Objective {
     }
 
     fn ll_from_residuals(&self, r: &[f64], x: &[f64]) -> f64 {
-        let s = self.scale(x);
-        let inv = 1.0 / s;
-        let n = r.len() as f64;
-        let acc = if self.loss == Loss::Linear {
-            // Plain χ²/s²: four running sums (vectorisable; samplers spend their
-            // non-model time here).
+        if self.loss == Loss::Linear {
+            // Plain χ²: four running sums (vectorisable).
             let mut lanes = [0.0f64; 4];
             let chunks = r.chunks_exact(4);
             let tail = chunks.remainder();
@@ -474,16 +470,26 @@ impl Objective {
             for &ri in tail {
                 acc += ri * ri;
             }
-            acc * inv * inv
-        } else {
-            let mut acc = 0.0;
-            for &ri in r {
-                let z = ri * inv;
-                acc += self.loss.rho(z * z)[0];
-            }
-            acc
-        };
+            return self.ll_from_chi2(acc, x);
+        }
+        let s = self.scale(x);
+        let inv = 1.0 / s;
+        let n = r.len() as f64;
+        let mut acc = 0.0;
+        for &ri in r {
+            let z = ri * inv;
+            acc += self.loss.rho(z * z)[0];
+        }
         -0.5 * acc - n * s.ln() - self.ln_sigma_sum - n * self.ln_c.unwrap_or(0.0)
+    }
+
+    /// The Gaussian log-likelihood from χ² = Σ rᵢ² (plain loss): −χ²/(2s²) − n ln s − Σ ln σᵢ
+    /// − n ln √(2π).
+    fn ll_from_chi2(&self, chi2: f64, x: &[f64]) -> f64 {
+        let s = self.scale(x);
+        let inv = 1.0 / s;
+        let n = self.n_observations() as f64;
+        -0.5 * (chi2 * inv * inv) - n * s.ln() - self.ln_sigma_sum - n * self.ln_c.unwrap_or(0.0)
     }
 
     /// Log-likelihood (see the module docs). A model refusal inside the box gives −∞ (the
@@ -491,6 +497,13 @@ impl Objective {
     pub fn log_likelihood(&self, x: &[f64]) -> f64 {
         if x.len() != self.dim() {
             return f64::NAN;
+        }
+        if self.loss == Loss::Linear {
+            // Plain χ²: the sum of squares straight from the model's output block.
+            return match self.problem.sum_sq_residuals(&x[..self.problem.n_free()]) {
+                Ok(q) => self.ll_from_chi2(q, x),
+                Err(_) => f64::NEG_INFINITY,
+            };
         }
         // Per-thread residual buffer (one log-likelihood per sampler proposal).
         thread_local! {

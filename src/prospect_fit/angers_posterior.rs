@@ -5,11 +5,15 @@
 //! # Posterior
 //!
 //! Per leaf and configuration (window and free set as in [`super::angers`]):
-//! - the likelihood is Gaussian and independent per band, with one noise level per face:
-//!   σ_R for every reflectance band and σ_T for every transmittance band, set to the RMSE of
-//!   that face at the SPEC §9 merit optimum (the study's least-squares inversion). ANGERS gives
-//!   no measurement σ, so the scale is taken from the data (empirical Bayes); with ~2000 bands
-//!   per face the posterior of a fitted scale would be within ~2 % of it anyway;
+//! - the likelihood is Gaussian per band, with one noise level per face: σ_R for every
+//!   reflectance band and σ_T for every transmittance band, set to the RMSE of that face at the
+//!   SPEC §9 merit optimum (the study's least-squares inversion). ANGERS gives no measurement
+//!   σ, so the scale is taken from the data (empirical Bayes); with ~2000 bands per face the
+//!   posterior of a fitted scale would be within ~2 % of it anyway. With
+//!   [`ResidualCorrelation::White`] the bands are independent; with
+//!   [`ResidualCorrelation::Ar1`] each face's σ is further scaled by √((1+ρ)/(1−ρ)), ρ the
+//!   lag-1 autocorrelation of that face's residuals at the mode (≈ 0.99 on ANGERS: the misfit
+//!   is smooth), which counts ~(1−ρ)/(1+ρ) of the bands as independent information;
 //! - priors are uniform over the model's physical ranges (the inversion's bounds); held
 //!   parameters keep the study's values (Cbrown 0, α 40°, the window conventions);
 //! - the ensemble sampler (DE 0.8 + snooker 0.2, max(32, 4·dim) walkers) starts around the
@@ -18,15 +22,16 @@
 //!
 //! The point of the study is the one the issue asks for: do posterior medians reach the
 //! published accuracy, and do the intervals mean anything against measured contents? They
-//! are narrow: PROSPECT's misfit of a real leaf is spectrally correlated model error, not
-//! white noise, so a white-noise likelihood over 2000 bands makes the posterior far narrower
-//! than the error against the laboratory contents. The coverage columns measure that.
+//! are narrow with independent residuals: PROSPECT's misfit of a real leaf is spectrally
+//! correlated model error, not white noise, so a white-noise likelihood over 2000 bands makes
+//! the posterior far narrower than the error against the laboratory contents. The coverage
+//! columns measure that, and the AR(1) likelihood's.
 
 use super::angers::{accuracy, AngersLeaf, Config, Measured, Quantity, SummaryRow};
 use super::{invert_leaf, FreeSet, InvertOptions};
 use crate::fit::FitSpec;
 use crate::problem::Observation;
-use crate::sample::{sample, SampleSpec};
+use crate::sample::{sample, ResidualCorrelation, SampleSpec};
 use crate::solve::mcmc::MoveSet;
 use cuticle_models::prospect_d::PARAMS;
 use cuticle_models::Geometry;
@@ -46,6 +51,10 @@ pub struct PosteriorOptions {
     pub tau_factor: f64,
     /// Base seed; leaf `i`, configuration `c` uses `seed + 16 i + c`.
     pub seed: u64,
+    /// Independent residuals (σ = each face's RMSE) or AR(1): each face's σ scaled by
+    /// √((1+ρ)/(1−ρ)), ρ the lag-1 autocorrelation of its residuals at the mode
+    /// ([`ResidualCorrelation`]).
+    pub residual_correlation: ResidualCorrelation,
 }
 
 impl Default for PosteriorOptions {
@@ -54,6 +63,7 @@ impl Default for PosteriorOptions {
             max_steps: 6000,
             tau_factor: 50.0,
             seed: 1,
+            residual_correlation: ResidualCorrelation::White,
         }
     }
 }
@@ -88,6 +98,14 @@ pub struct LeafPosterior {
     pub sigma_r: f64,
     /// Noise level of the transmittance bands.
     pub sigma_t: f64,
+    /// Lag-1 autocorrelation of the reflectance residuals at the mode (before any scaling).
+    pub rho_r: f64,
+    /// Lag-1 autocorrelation of the transmittance residuals at the mode.
+    pub rho_t: f64,
+    /// Factor applied to σ_R (1 with independent residuals).
+    pub factor_r: f64,
+    /// Factor applied to σ_T.
+    pub factor_t: f64,
     /// Free parameters.
     pub params: Vec<ParamPosterior>,
     /// Walkers.
@@ -241,6 +259,7 @@ pub fn sample_leaf(
         tau_factor: options.tau_factor,
         seed,
         moves: MoveSet::de_snooker(),
+        residual_correlation: options.residual_correlation,
         ..Default::default()
     };
     let model: Arc<dyn cuticle_models::model::Model> =
@@ -261,9 +280,16 @@ pub fn sample_leaf(
             rhat: p.rhat,
         })
         .collect();
+    let corr = |name: &str| rep.output_correlation.iter().find(|c| c.output == name);
+    let rho = |name: &str| corr(name).map_or(f64::NAN, |c| c.rho);
+    let factor = |name: &str| corr(name).filter(|c| c.applied).map_or(1.0, |c| c.factor);
     Ok(LeafPosterior {
         sigma_r: sig[0],
         sigma_t: sig[1],
+        rho_r: rho("reflectance"),
+        rho_t: rho("transmittance"),
+        factor_r: factor("reflectance"),
+        factor_t: factor("transmittance"),
         params,
         walkers: rep.walkers,
         steps: rep.steps,
@@ -401,7 +427,8 @@ pub fn posterior_leaf_csv(study: &PosteriorStudy) -> String {
     }
     s.push_str(
         ",measured_cab_ug_cm2,measured_car_ug_cm2,measured_ewt_mg_cm2,measured_lma_mg_cm2,\
-         sigma_r,sigma_t,walkers,steps,tau_max,acceptance,converged,stop_reason,seconds\n",
+         sigma_r,sigma_t,rho_r,rho_t,sigma_factor_r,sigma_factor_t,walkers,steps,tau_max,\
+         acceptance,converged,stop_reason,seconds\n",
     );
     for row in &study.rows {
         let _ = write!(s, "{},{},{}", row.leaf_id, row.species, row.config);
@@ -442,9 +469,13 @@ pub fn posterior_leaf_csv(study: &PosteriorStudy) -> String {
                 }
                 let _ = writeln!(
                     s,
-                    ",{},{},{},{},{:.2},{:.4},{},{},{:.3}",
+                    ",{},{},{:.5},{:.5},{:.4},{:.4},{},{},{:.2},{:.4},{},{},{:.3}",
                     p.sigma_r,
                     p.sigma_t,
+                    p.rho_r,
+                    p.rho_t,
+                    p.factor_r,
+                    p.factor_t,
                     p.walkers,
                     p.steps,
                     p.tau_max,
@@ -459,7 +490,7 @@ pub fn posterior_leaf_csv(study: &PosteriorStudy) -> String {
                 for v in meas {
                     let _ = write!(s, ",{}", v.map(num).unwrap_or_default());
                 }
-                let _ = writeln!(s, ",,,,,,,false,refused: {},", e.replace(',', ";"));
+                let _ = writeln!(s, ",,,,,,,,,,,false,refused: {},", e.replace(',', ";"));
             }
         }
     }
@@ -471,11 +502,38 @@ pub fn posterior_leaf_csv(study: &PosteriorStudy) -> String {
 /// the coverage of the 68 % and 95 % intervals and the median ESS; then convergence and time.
 pub fn posterior_summary_text(study: &PosteriorStudy) -> String {
     let mut s = String::new();
+    let likelihood = match study.options.residual_correlation {
+        ResidualCorrelation::White => "independent residuals",
+        ResidualCorrelation::Ar1 => {
+            "AR(1) residuals: each σ × √((1+ρ)/(1−ρ)), ρ = lag-1 autocorrelation of that face's \
+             residuals at the mode"
+        }
+    };
     let _ = writeln!(
         s,
         "PROSPECT-D posterior of ANGERS ({} leaves), R and T, σ_R and σ_T = each face's RMSE at the \
-         merit optimum, uniform priors over the model ranges; published accuracy: SPEC §9",
+         merit optimum, {likelihood}; uniform priors over the model ranges; published accuracy: \
+         SPEC §9",
         study.n_leaves
+    );
+    let factors: Vec<f64> = study
+        .rows
+        .iter()
+        .filter_map(|r| r.result.as_ref().ok())
+        .flat_map(|p| [p.factor_r, p.factor_t])
+        .collect();
+    let rhos: Vec<f64> = study
+        .rows
+        .iter()
+        .filter_map(|r| r.result.as_ref().ok())
+        .flat_map(|p| [p.rho_r, p.rho_t])
+        .collect();
+    let _ = writeln!(
+        s,
+        "residual lag-1 autocorrelation at the mode, median over faces: {:.4}; σ factor applied, \
+         median: {:.2}",
+        median(rhos),
+        median(factors)
     );
     let _ = writeln!(
         s,

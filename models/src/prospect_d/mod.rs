@@ -1116,11 +1116,12 @@ impl ProspectD {
                 (x >= 0.0 && i as f64 == x && i < N_BANDS).then_some(i)
             };
             let i0 = row(geoms[0].wavelength_nm)?;
+            // Without short-circuit, so the comparison vectorizes.
             let run = i0 + geoms.len() <= N_BANDS
                 && geoms
                     .iter()
                     .zip(&WAVELENGTHS[i0..])
-                    .all(|(g, &w)| g.wavelength_nm == w);
+                    .fold(true, |ok, (g, &w)| ok & (g.wavelength_nm == w));
             if !run {
                 idx.clear();
                 for g in geoms {

@@ -380,8 +380,10 @@ fn ensemble_mixture_gaussian10_moments() {
 }
 
 /// Rosenbrock with a mixture of moves (the ridge is strongly curved, so τ ≈ 1300 steps; a
-/// single affine move needs far longer chains to visit the tails at |x₁ − 1| ≳ 3√10). 200 000
-/// steps (≈ 150 τ), every 10th stored. Tolerances: means within 3 MCSE; sd of x₁ within 5 %
+/// single affine move needs far longer chains to visit the tails at |x₁ − 1| ≳ 3√10). 400 000
+/// steps (≈ 250 τ), every 10th stored: at 200 000 steps 3 of 47 seeds (either group count for
+/// DE) had not yet visited the far tails of x₂ and missed by 3.2–5.3 MCSE; at 400 000 those
+/// seeds pass. Tolerances: means within 3 MCSE; sd of x₁ within 5 %
 /// (its MCSE is ≈ 1.5 %); variances within 3.5 MCSE of the variance (for x₂, whose marginal is
 /// heavy-tailed (x₁² with x₁ ~ N(1, 10)), that MCSE is ≈ 7 %, so no 5 % claim is made).
 #[test]
@@ -394,7 +396,7 @@ fn ensemble_rosenbrock_moments() {
     let start = ball(&[1.0, 1.0], &[0.1, 0.1], 32, 6);
     let mut s =
         EnsembleSampler::new(Rosenbrock, config(moves).with_store_every(10), &start, 6).unwrap();
-    s.run_to(200_000).unwrap();
+    s.run_to(400_000).unwrap();
     let d = s.chain().chain(1000, 1, false).unwrap();
     let tau = autocorr_thinned(&s, 1000);
     let truth = [(1.0, 10.0), (11.0, 240.1)];
