@@ -357,3 +357,14 @@ fn ar1_residual_correlation_is_measured_reported_and_widens_the_posterior() {
     let cab = ar1.params.iter().find(|p| p.name == "cab").unwrap();
     assert!(cab.q025 < 45.0 && 45.0 < cab.q975, "{cab:?}");
 }
+
+#[test]
+fn tempered_sampling_refuses_the_ar1_likelihood_by_name() {
+    let (m, obs) = one_leaf(3);
+    let spec = SampleSpec {
+        residual_correlation: crate::sample::ResidualCorrelation::Ar1,
+        ..SampleSpec::default()
+    };
+    let e = crate::modes::sample_tempered(m, obs, &spec, &Default::default()).unwrap_err();
+    assert!(e.to_string().contains("residual-correlation"), "{e}");
+}

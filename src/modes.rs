@@ -337,6 +337,13 @@ pub fn sample_tempered(
     ts: &TemperSettings,
 ) -> Result<ModesReport, SampleError> {
     let t0 = std::time::Instant::now();
+    if spec.residual_correlation != crate::sample::ResidualCorrelation::White {
+        return Err(setting(
+            "residual-correlation",
+            "ar1",
+            "the tempered run uses the σ as given; sample without tempering for ar1".into(),
+        ));
+    }
     let mut obj = Objective::new(problem(model.clone(), obs.clone(), &spec.fit)?);
     for (name, prior) in &spec.priors {
         obj = obj.with_prior(name, *prior)?;
