@@ -368,3 +368,22 @@ fn tempered_sampling_refuses_the_ar1_likelihood_by_name() {
     let e = crate::modes::sample_tempered(m, obs, &spec, &Default::default()).unwrap_err();
     assert!(e.to_string().contains("residual-correlation"), "{e}");
 }
+
+#[test]
+fn sum_of_squares_without_residuals_equals_the_sum_over_residuals() {
+    // Dense (PROSPECT-D: R and T at every band) and gathered (leaf_mirror: s and p of a model
+    // with more outputs) layouts, and a subset of observations in scrambled order.
+    let (mp, mut op) = prospect_leaf_ar1(0.5, 2);
+    let (mm, om) = one_leaf(4);
+    let sub: Vec<_> = (0..op.len()).rev().step_by(3).map(|i| op[i]).collect();
+    op.reverse();
+    for (m, obs) in [(mp.clone(), op), (mp, sub), (mm, om)] {
+        let prob = crate::fit::problem(m, obs, &FitSpec::default()).unwrap();
+        let x = prob.start().to_vec();
+        let mut r = vec![0.0; prob.n_residuals()];
+        prob.residuals(&x, &mut r).unwrap();
+        let direct: f64 = r.iter().map(|v| v * v).sum();
+        let q = prob.sum_sq_residuals(&x).unwrap();
+        assert!((q - direct).abs() <= 1e-12 * direct, "{q} vs {direct}");
+    }
+}
