@@ -115,7 +115,8 @@ pub struct SampleSpec {
 /// variance of a least-squares estimate under AR(1) errors with a smooth design; Bartlett's
 /// effective sample size n(1−ρ)/(1+ρ)). ρ is taken in [0, 0.999] (negative correlation does
 /// not narrow the intervals) and the factor is at most √n (an output's n residuals count as at
-/// least one independent observation). The mode is then refitted (the outputs' relative weights change).
+/// least one independent observation). The mode is then refitted (the outputs' relative
+/// weights change).
 ///
 /// [`Ar1`]: ResidualCorrelation::Ar1
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -1136,28 +1137,24 @@ pub fn sample(
     let mut r = vec![0.0; obj.n_observations()];
     obj.residuals(&mode.report.x, &mut r)?;
     let outputs = model.outputs();
-    let mut output_correlation: Vec<OutputCorrelation> =
-        residual_lag1(obj.problem().observations(), &r)
-            .into_iter()
-            .map(|(o, n, pairs, rho)| OutputCorrelation {
-                output: outputs
-                    .get(o)
-                    .map_or_else(|| o.to_string(), |s| s.name.to_string()),
-                pairs,
-                rho,
-                factor: ar1_factor(rho, n),
-                applied: false,
-            })
-            .collect();
+    let lag1 = residual_lag1(obj.problem().observations(), &r);
+    let mut output_correlation: Vec<OutputCorrelation> = lag1
+        .iter()
+        .map(|&(o, n, pairs, rho)| OutputCorrelation {
+            output: outputs
+                .get(o)
+                .map_or_else(|| o.to_string(), |s| s.name.to_string()),
+            pairs,
+            rho,
+            factor: ar1_factor(rho, n),
+            applied: false,
+        })
+        .collect();
     if let Some(mut obs) = keep {
         // Scale each output's σ, rebuild the objective and refit the mode from the first one.
-        let by_output: Vec<(usize, f64)> = residual_lag1(obj.problem().observations(), &r)
-            .into_iter()
-            .map(|(o, n, _, rho)| (o, ar1_factor(rho, n)))
-            .collect();
         for ob in &mut obs {
-            if let Some(&(_, f)) = by_output.iter().find(|(o, _)| *o == ob.output) {
-                ob.sigma *= f;
+            if let Some(k) = lag1.iter().position(|&(o, ..)| o == ob.output) {
+                ob.sigma *= output_correlation[k].factor;
             }
         }
         for c in &mut output_correlation {

@@ -174,13 +174,14 @@ struct Group {
     /// (observation index, position in the group's model output block = geometry slot ·
     /// n_outputs + output index).
     obs: Vec<(usize, usize)>,
-    /// The same observations as three aligned columns (output-block position, value, 1/σ):
-    /// the sum of squares streams them without touching observation order.
-    /// Sorted by position; `dense` when the positions are exactly 0, 1, …, block length − 1
-    /// (every output at every geometry observed once), so no gather is needed.
+    /// The same observations as three aligned columns sorted by output-block position
+    /// (position, value, 1/σ): the sum of squares streams them without touching observation
+    /// order.
     at: Vec<usize>,
     val: Vec<f64>,
     inv_sigma: Vec<f64>,
+    /// The positions are exactly 0, 1, …, block length − 1 (every output at every geometry
+    /// observed once): the block and the columns line up, no gather is needed.
     dense: bool,
 }
 
@@ -596,6 +597,27 @@ impl FitProblem {
     /// one model evaluation per group, each value picked straight from the output block.
     fn eval_picked(&self, x: &[f64], pred: &mut [f64], residual: bool) -> Result<(), ModelError> {
         self.check_len(x, pred.len(), "predict")?;
+        self.for_each_group_output(x, |g, out| {
+            if residual {
+                for &(i, at) in &g.obs {
+                    pred[i] = (out[at] - self.value[i]) * self.inv_sigma[i];
+                }
+            } else {
+                for &(i, at) in &g.obs {
+                    pred[i] = out[at];
+                }
+            }
+        })
+    }
+
+    /// One f64 model evaluation per group at free vector `x`, handing `f` the group and its
+    /// output block (a per-thread buffer reused across calls: samplers evaluate once per
+    /// proposal).
+    fn for_each_group_output(
+        &self,
+        x: &[f64],
+        mut f: impl FnMut(&Group, &[f64]),
+    ) -> Result<(), ModelError> {
         let n_out = self.model.outputs().len();
         with_scratch(&MODEL_OUT, |out| {
             for (gi, g) in self.groups.iter().enumerate() {
@@ -605,15 +627,7 @@ impl FitProblem {
                 // the buffer is resized, not cleared, per proposal.
                 out.resize(g.geoms.len() * n_out, 0.0);
                 self.model.eval(&p, &g.geoms, out)?;
-                if residual {
-                    for &(i, at) in &g.obs {
-                        pred[i] = (out[at] - self.value[i]) * self.inv_sigma[i];
-                    }
-                } else {
-                    for &(i, at) in &g.obs {
-                        pred[i] = out[at];
-                    }
-                }
+                f(g, out);
             }
             Ok(())
         })
@@ -627,52 +641,45 @@ impl FitProblem {
     /// As [`FitProblem::predict`].
     pub fn sum_sq_residuals(&self, x: &[f64]) -> Result<f64, ModelError> {
         self.check_len(x, self.obs.len(), "sum_sq_residuals")?;
-        let n_out = self.model.outputs().len();
-        with_scratch(&MODEL_OUT, |out| {
-            let mut lanes = [0.0f64; 4];
-            for (gi, g) in self.groups.iter().enumerate() {
-                let p = self.model_params(x, gi);
-                self.model.check_params(&p)?;
-                out.resize(g.geoms.len() * n_out, 0.0);
-                self.model.eval(&p, &g.geoms, out)?;
-                if g.dense {
-                    let (o4, v4, s4) = (
-                        out.chunks_exact(4),
-                        g.val.chunks_exact(4),
-                        g.inv_sigma.chunks_exact(4),
-                    );
-                    let (ot, vt, st) = (o4.remainder(), v4.remainder(), s4.remainder());
-                    for ((o, v), s) in o4.zip(v4).zip(s4) {
-                        for l in 0..4 {
-                            let r = (o[l] - v[l]) * s[l];
-                            lanes[l] += r * r;
-                        }
-                    }
-                    for ((o, v), s) in ot.iter().zip(vt).zip(st) {
-                        let r = (o - v) * s;
-                        lanes[0] += r * r;
-                    }
-                } else {
-                    let (a4, v4, s4) = (
-                        g.at.chunks_exact(4),
-                        g.val.chunks_exact(4),
-                        g.inv_sigma.chunks_exact(4),
-                    );
-                    let (at, vt, st) = (a4.remainder(), v4.remainder(), s4.remainder());
-                    for ((a, v), s) in a4.zip(v4).zip(s4) {
-                        for l in 0..4 {
-                            let r = (out[a[l]] - v[l]) * s[l];
-                            lanes[l] += r * r;
-                        }
-                    }
-                    for ((&a, v), s) in at.iter().zip(vt).zip(st) {
-                        let r = (out[a] - v) * s;
-                        lanes[0] += r * r;
+        let mut lanes = [0.0f64; 4];
+        self.for_each_group_output(x, |g, out| {
+            if g.dense {
+                let (o4, v4, s4) = (
+                    out.chunks_exact(4),
+                    g.val.chunks_exact(4),
+                    g.inv_sigma.chunks_exact(4),
+                );
+                let (ot, vt, st) = (o4.remainder(), v4.remainder(), s4.remainder());
+                for ((o, v), s) in o4.zip(v4).zip(s4) {
+                    for l in 0..4 {
+                        let r = (o[l] - v[l]) * s[l];
+                        lanes[l] += r * r;
                     }
                 }
+                for ((o, v), s) in ot.iter().zip(vt).zip(st) {
+                    let r = (o - v) * s;
+                    lanes[0] += r * r;
+                }
+            } else {
+                let (a4, v4, s4) = (
+                    g.at.chunks_exact(4),
+                    g.val.chunks_exact(4),
+                    g.inv_sigma.chunks_exact(4),
+                );
+                let (at, vt, st) = (a4.remainder(), v4.remainder(), s4.remainder());
+                for ((a, v), s) in a4.zip(v4).zip(s4) {
+                    for l in 0..4 {
+                        let r = (out[a[l]] - v[l]) * s[l];
+                        lanes[l] += r * r;
+                    }
+                }
+                for ((&a, v), s) in at.iter().zip(vt).zip(st) {
+                    let r = (out[a] - v) * s;
+                    lanes[0] += r * r;
+                }
             }
-            Ok((lanes[0] + lanes[1]) + (lanes[2] + lanes[3]))
-        })
+        })?;
+        Ok((lanes[0] + lanes[1]) + (lanes[2] + lanes[3]))
     }
 
     /// Weighted residuals r_i = (model_i − y_i)/σ_i (as a product with 1/σ_i).

@@ -516,18 +516,12 @@ pub fn posterior_summary_text(study: &PosteriorStudy) -> String {
          SPEC §9",
         study.n_leaves
     );
-    let factors: Vec<f64> = study
+    let (rhos, factors): (Vec<f64>, Vec<f64>) = study
         .rows
         .iter()
         .filter_map(|r| r.result.as_ref().ok())
-        .flat_map(|p| [p.factor_r, p.factor_t])
-        .collect();
-    let rhos: Vec<f64> = study
-        .rows
-        .iter()
-        .filter_map(|r| r.result.as_ref().ok())
-        .flat_map(|p| [p.rho_r, p.rho_t])
-        .collect();
+        .flat_map(|p| [(p.rho_r, p.factor_r), (p.rho_t, p.factor_t)])
+        .unzip();
     let _ = writeln!(
         s,
         "residual lag-1 autocorrelation at the mode, median over faces: {:.4}; σ factor applied, \
