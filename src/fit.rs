@@ -306,6 +306,7 @@ fn missing_text(m: &lm::MissingStderr) -> String {
         lm::MissingStderr::Fixed => "fixed".into(),
         lm::MissingStderr::ZeroDof => "no degrees of freedom left (more parameters than observations)".into(),
         lm::MissingStderr::NoJacobian => "no finite Jacobian at the reported point".into(),
+        lm::MissingStderr::NotRequested => "uncertainty analysis switched off for this solve".into(),
     }
 }
 

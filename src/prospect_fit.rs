@@ -1451,11 +1451,14 @@ impl Stage<'_> {
         ]
     }
 
+    /// One LM solve from `x` (updated to its optimum). `uncertainty`: whether the report's
+    /// error bars are wanted (the SVD at the optimum is skipped otherwise).
     fn solve_once(
         &self,
         x: &mut Vec<f64>,
         w: [f64; 2],
         merit: bool,
+        uncertainty: bool,
         tally: &mut Tally,
     ) -> Result<LmReport, InversionError> {
         let prob = LeafProblem {
@@ -1465,7 +1468,15 @@ impl Stage<'_> {
             w,
             merit,
         };
-        let report = solve(&prob, x, self.bounds, self.settings)?;
+        let report = if uncertainty == self.settings.uncertainty {
+            solve(&prob, x, self.bounds, self.settings)?
+        } else {
+            let settings = LmSettings {
+                uncertainty,
+                ..self.settings.clone()
+            };
+            solve(&prob, x, self.bounds, &settings)?
+        };
         tally.solves += 1;
         tally.nfev += report.nfev;
         tally.njev += report.njev;
@@ -1488,21 +1499,44 @@ impl Stage<'_> {
         tally: &mut Tally,
     ) -> Result<(LmReport, [f64; 2]), InversionError> {
         let both = !self.bands.r_obs.is_empty() && !self.bands.t_obs.is_empty();
+        let wanted = self.report_solve && self.settings.uncertainty;
         if self.merit != Merit::RmseSum || !both {
             let w = self.weights(e);
-            let report = self.solve_once(x, w, false, tally)?;
+            let report = self.solve_once(x, w, false, wanted, tally)?;
             let (rr, rt) = rmse(self.bands, &self.full(x))?;
             *e = [rr, rt];
             return Ok((report, w));
         }
-        let report = self.solve_once(x, [1.0, 1.0], true, tally)?;
+        // The merit solve's error bars are read only when it fails on the final stage: they
+        // are computed then, at its end point, by a solve that stops after one evaluation.
+        let mut report = self.solve_once(x, [1.0, 1.0], true, false, tally)?;
         let (rr, rt) = rmse(self.bands, &self.full(x))?;
         *e = [rr, rt];
         let w = self.weights(e);
-        if !self.report_solve || !report.termination.is_success() {
+        if !self.report_solve {
             return Ok((report, w));
         }
-        Ok((self.solve_once(x, w, false, tally)?, w))
+        if !report.termination.is_success() {
+            if wanted {
+                let at_end = LmSettings {
+                    max_evaluations: 1,
+                    ..self.settings.clone()
+                };
+                let prob = LeafProblem {
+                    bands: self.bands,
+                    free: self.free,
+                    base: self.base,
+                    w: [1.0, 1.0],
+                    merit: true,
+                };
+                let unc = solve(&prob, x, self.bounds, &at_end)?;
+                tally.njev += unc.njev;
+                tally.nfev += unc.nfev;
+                report.take_uncertainty(unc);
+            }
+            return Ok((report, w));
+        }
+        Ok((self.solve_once(x, w, false, wanted, tally)?, w))
     }
 
     fn full(&self, x: &[f64]) -> [f64; 8] {
@@ -1523,6 +1557,7 @@ fn missing_text(m: MissingStderr, b: BoundState) -> &'static str {
         (MissingStderr::Fixed, _) => "fixed",
         (MissingStderr::ZeroDof, _) => "no degrees of freedom",
         (MissingStderr::NoJacobian, _) => "no Jacobian",
+        (MissingStderr::NotRequested, _) => "not computed",
     }
 }
 

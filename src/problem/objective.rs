@@ -810,6 +810,11 @@ pub fn missing_reason(
             "the Jacobian at the optimum was not finite, so no covariance could be formed"
                 .to_string()
         }
+        MissingStderr::NotRequested => {
+            "not computed: the uncertainty analysis was switched off for this solve \
+             (LmSettings::uncertainty)"
+                .to_string()
+        }
     })
 }
 

@@ -237,25 +237,86 @@ fn hypot_fast(a: f64, b: f64) -> f64 {
     }
 }
 
-/// [`factor`] by nalgebra's Householder QR (padded with zero rows when `m < n`).
+/// [`factor`] by Householder reflections (LAPACK `dgeqr2` conventions, padded with zero rows
+/// when `m < n`), on contiguous columns so that the dot products and updates vectorize.
 pub(crate) fn factor_householder(
     j: &DMatrix<f64>,
     f: &DVector<f64>,
 ) -> (DMatrix<f64>, DVector<f64>) {
     let (m, n) = j.shape();
-    let (a, mut b) = if m >= n {
-        (j.clone(), f.clone())
-    } else {
-        let mut a = DMatrix::zeros(n, n);
-        a.rows_mut(0, m).copy_from(j);
-        let mut b = DVector::zeros(n);
-        b.rows_mut(0, m).copy_from(f);
-        (a, b)
-    };
-    let qr = a.qr();
-    qr.q_tr_mul(&mut b);
-    let r = qr.r();
-    (r, b.rows(0, n).into_owned())
+    // Column-major working copy, padded with zero rows to at least n (a wide J has an n × n
+    // R with zero rows below its rank).
+    let rows = m.max(n);
+    let mut a = vec![0.0; rows * n];
+    for c in 0..n {
+        a[c * rows..c * rows + m].copy_from_slice(j.column(c).as_slice());
+    }
+    let mut b = vec![0.0; rows];
+    b[..m].copy_from_slice(f.as_slice());
+    let mut diag = vec![0.0; n];
+    for k in 0..n {
+        let (head, tail) = a.split_at_mut((k + 1) * rows);
+        // x = column k from row k down; the reflector H = I − τ v vᵀ with v₀ = 1 and the rest
+        // of v stored over x (LAPACK dlarfg), so that H x = β e₀.
+        let x = &mut head[k * rows + k..];
+        let alpha = x[0];
+        let sigma = sum_sq(&x[1..]);
+        if sigma == 0.0 {
+            // Nothing below the diagonal: H = I (τ = 0), R_kk = α.
+            diag[k] = alpha;
+            continue;
+        }
+        let norm = (alpha * alpha + sigma).sqrt();
+        let beta = if alpha > 0.0 { -norm } else { norm };
+        let tau = (beta - alpha) / beta;
+        let scale = 1.0 / (alpha - beta);
+        for v in &mut x[1..] {
+            *v *= scale;
+        }
+        diag[k] = beta;
+        let v = &x[1..];
+        let apply = |y: &mut [f64]| {
+            let w = tau * (y[0] + dot(v, &y[1..]));
+            y[0] -= w;
+            for (yi, vi) in y[1..].iter_mut().zip(v) {
+                *yi -= w * vi;
+            }
+        };
+        for c in 0..n - k - 1 {
+            apply(&mut tail[c * rows + k..(c + 1) * rows]);
+        }
+        apply(&mut b[k..]);
+    }
+    let r = DMatrix::from_fn(n, n, |i, c| match i.cmp(&c) {
+        std::cmp::Ordering::Less => a[c * rows + i],
+        std::cmp::Ordering::Equal => diag[c],
+        std::cmp::Ordering::Greater => 0.0,
+    });
+    (r, DVector::from_column_slice(&b[..n]))
+}
+
+/// Σ xᵢ² with four running sums (vectorizes; as accurate as the serial sum or better).
+fn sum_sq(x: &[f64]) -> f64 {
+    dot(x, x)
+}
+
+/// Σ xᵢ yᵢ over the common length, with four running sums.
+fn dot(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len().min(y.len());
+    let (x, y) = (&x[..n], &y[..n]);
+    let mut acc = [0.0f64; 4];
+    let mut xc = x.chunks_exact(4);
+    let mut yc = y.chunks_exact(4);
+    for (a, b) in (&mut xc).zip(&mut yc) {
+        for l in 0..4 {
+            acc[l] += a[l] * b[l];
+        }
+    }
+    let mut s = (acc[0] + acc[2]) + (acc[1] + acc[3]);
+    for (a, b) in xc.remainder().iter().zip(yc.remainder()) {
+        s += a * b;
+    }
+    s
 }
 
 #[cfg(test)]

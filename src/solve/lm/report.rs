@@ -69,6 +69,10 @@ pub enum MissingStderr {
     ZeroDof,
     /// The solve did not produce a finite Jacobian at the reported point.
     NoJacobian,
+    /// The uncertainty analysis was switched off for this solve
+    /// ([`LmSettings::uncertainty`](super::LmSettings::uncertainty) = false), as for an
+    /// intermediate stage whose error bars nobody reads.
+    NotRequested,
 }
 
 /// Where a parameter ended relative to its bounds.
@@ -167,6 +171,27 @@ pub struct LmReport {
 }
 
 impl LmReport {
+    /// Replace the uncertainty part (standard errors and why missing, covariance,
+    /// correlation, rank, condition number, singular values, unidentifiable directions, dof,
+    /// σ̂²) by that of `other`, a report on the same problem at the same point (e.g. a solve
+    /// that stopped at its first evaluation, run to get the error bars of a solve made with
+    /// [`LmSettings::uncertainty`](super::LmSettings::uncertainty) off). Values, bound states
+    /// and termination stay.
+    pub fn take_uncertainty(&mut self, other: LmReport) {
+        for (p, o) in self.params.iter_mut().zip(other.params) {
+            p.stderr = o.stderr;
+            p.missing = o.missing;
+        }
+        self.dof = other.dof;
+        self.sigma2 = other.sigma2;
+        self.covariance = other.covariance;
+        self.correlation = other.correlation;
+        self.rank = other.rank;
+        self.condition_number = other.condition_number;
+        self.relative_singular_values = other.relative_singular_values;
+        self.unidentifiable = other.unidentifiable;
+    }
+
     /// Standard errors, one per parameter (`None` where missing; see `params[i].missing`).
     pub fn stderr(&self) -> Vec<Option<f64>> {
         self.params.iter().map(|p| p.stderr).collect()
@@ -186,6 +211,8 @@ pub(crate) struct FinalState<'a> {
     pub chi2: f64,
     pub m: usize,
     pub rank_rtol: f64,
+    /// False: skip the SVD; every varied parameter gets [`MissingStderr::NotRequested`].
+    pub uncertainty: bool,
 }
 
 pub(crate) struct Uncertainty {
@@ -252,6 +279,11 @@ pub(crate) fn analyse(st: FinalState<'_>) -> Uncertainty {
     let mut have_cov = false;
 
     match st.jac_free {
+        _ if !st.uncertainty => {
+            for (_, i) in &cols {
+                missing[*i] = Some(MissingStderr::NotRequested);
+            }
+        }
         None => {
             for (_, i) in &cols {
                 missing[*i] = Some(MissingStderr::NoJacobian);

@@ -85,6 +85,11 @@ pub struct LmSettings {
     /// `active_rtol · max(|bound|, |x|)`, or when the gradient pushes into the bound and the
     /// first-order cost change left before reaching it is below `active_rtol · ‖r‖²`.
     pub active_rtol: f64,
+    /// Compute the covariance, standard errors, rank and unidentifiable directions at the
+    /// optimum (one SVD of the scaled Jacobian). Off for intermediate solves whose error bars
+    /// are not reported; parameters then carry [`MissingStderr::NotRequested`](super::MissingStderr::NotRequested).
+    /// On by default.
+    pub uncertainty: bool,
 }
 
 impl Default for LmSettings {
@@ -99,6 +104,7 @@ impl Default for LmSettings {
             geodesic: None,
             rank_rtol: 1e-10,
             active_rtol: 1e-8,
+            uncertainty: true,
         }
     }
 }

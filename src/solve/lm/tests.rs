@@ -446,6 +446,42 @@ fn bounded_interior_optimum_is_not_flagged() {
 }
 
 #[test]
+fn uncertainty_off_gives_the_same_optimum_and_says_why_error_bars_are_missing() {
+    // Misra1a: a nonzero residual at the optimum, so the error bars are not trivially zero.
+    let data = embedded_datasets().expect("embedded data parse");
+    let d = data.iter().find(|d| d.name == "Misra1a").expect("Misra1a");
+    let p = NistProblem::new(d);
+    let b = unbounded(2);
+    let x0 = d.start1.clone();
+    let on = solve(&p, &x0, &b, &defaults()).expect("valid");
+    let off_settings = LmSettings {
+        uncertainty: false,
+        ..defaults()
+    };
+    let mut off = solve(&p, &x0, &b, &off_settings).expect("valid");
+    assert_eq!(off.x, on.x);
+    assert_eq!(off.nfev, on.nfev);
+    assert!(on.params.iter().all(|pe| pe.stderr.is_some()));
+    for pe in &off.params {
+        assert_eq!(pe.stderr, None);
+        assert_eq!(pe.missing, Some(MissingStderr::NotRequested));
+    }
+    assert!(off.covariance.is_none());
+    // The error bars of a solve that stops at its first evaluation, taken over.
+    let at_end = LmSettings {
+        max_evaluations: 1,
+        ..defaults()
+    };
+    let unc = solve(&p, &off.x, &b, &at_end).expect("valid");
+    off.take_uncertainty(unc);
+    for (a, b) in off.params.iter().zip(&on.params) {
+        let (sa, sb) = (a.stderr.expect("taken over"), b.stderr.expect("on"));
+        assert!(sb > 0.0 && (sa - sb).abs() <= 1e-8 * sb, "{sa} vs {sb}");
+    }
+    assert_eq!(off.termination, on.termination);
+}
+
+#[test]
 fn start_on_a_bound_is_moved_inside_and_solved() {
     let p = Rosenbrock { n: 2 };
     let b = Bounds::new(vec![0.0, 0.0], vec![2.0, 2.0]);

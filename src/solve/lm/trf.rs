@@ -547,6 +547,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
             chi2,
             m,
             rank_rtol: settings.rank_rtol,
+            uncertainty: settings.uncertainty,
         });
         return Ok(assemble(x_start, chi2, &ev, 0, termination, 0.0, unc));
     }
@@ -572,6 +573,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
             chi2: f64::NAN,
             m,
             rank_rtol: settings.rank_rtol,
+            uncertainty: settings.uncertainty,
         });
         return Ok(assemble(
             x_full,
@@ -958,6 +960,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
         chi2,
         m,
         rank_rtol: settings.rank_rtol,
+        uncertainty: settings.uncertainty,
     });
     Ok(assemble(
         x_full,
