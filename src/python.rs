@@ -438,7 +438,7 @@ fn parse_moves(spec: Option<&Bound<'_, PyAny>>) -> PyResult<MoveSet> {
         vec![(s, 1.0)]
     } else {
         spec.extract().map_err(|_| {
-            value_err("moves: a name or a list of (name, weight): stretch, de, snooker")
+            value_err("moves: a name or a list of (name, weight): stretch, de, snooker, t")
         })?
     };
     let entries = list

@@ -97,7 +97,7 @@ pub struct SampleSpec {
     pub resume: bool,
     /// Draw a progress bar on standard error.
     pub progress: bool,
-    /// Ensemble moves (default [`MoveSet::de_snooker`]).
+    /// Ensemble moves (default [`MoveSet::t_de_snooker`]).
     pub moves: MoveSet,
     /// How the likelihood treats residuals that are correlated along wavelength (default
     /// independent; see [`ResidualCorrelation`]).
@@ -240,7 +240,7 @@ impl Default for SampleSpec {
             chain_dir: None,
             resume: false,
             progress: false,
-            moves: MoveSet::de_snooker(),
+            moves: MoveSet::t_de_snooker(),
             residual_correlation: ResidualCorrelation::White,
         }
     }

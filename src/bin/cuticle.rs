@@ -208,8 +208,9 @@ enum Cmd {
         /// Stop rule: chain length in units of τ (0: always run --steps).
         #[arg(long, default_value_t = 50.0)]
         tau_factor: f64,
-        /// Ensemble moves NAME[:WEIGHT],… of stretch, de, snooker.
-        #[arg(long, default_value = "de:0.8,snooker:0.2")]
+        /// Ensemble moves NAME[:WEIGHT],… of stretch, de, snooker, t (Student-t independence
+        /// proposal fitted to the other half of the ensemble).
+        #[arg(long, default_value = "t:0.7,de:0.2,snooker:0.1")]
         moves: String,
         /// Burn-in steps (default 2τ, at least 10 % of the run).
         #[arg(long)]

@@ -82,6 +82,22 @@ def gaussian_part(cu, emcee, quick):
                        f"{r_max:.3f}"))
         checks.append((f"tau ratio {move} (mean over params)", abs(r_mean - 1) <= TAU_TOL, True,
                        f"{r_mean:.3f}"))
+        if move == "de":
+            de_emcee = (steps, te, t_e, acc_e)
+    # cuticle's Student-t independence move (emcee has none): against emcee's best (DE) run.
+    steps, te, t_e, acc_e = de_emcee
+    run = target.sample(p0, n_steps=steps, moves="t", seed=7)
+    t_c = run["seconds"]
+    disc = steps // 10
+    tc = tau_of(run["chain"], disc)
+    kept = steps - disc
+    ess_e = kept * nw / te.max() / (t_e * kept / steps)
+    ess_c = kept * nw / tc.max() / (t_c * kept / steps)
+    rows.append(["t (emcee: de)", steps, nw, te.max(), tc.max(), tc.max() / te.max(), te.mean(),
+                 tc.mean(), tc.mean() / te.mean(), acc_e, float(np.mean(run["acceptance"])), t_e,
+                 t_c, ess_e, ess_c, ess_c / ess_e])
+    print(f"gaussian t (vs emcee de): tau emcee {te.max():.1f} cuticle {tc.max():.1f}; ESS/s "
+          f"{ess_e:.0f} vs {ess_c:.0f} ({ess_c / ess_e:.0f}x)", flush=True)
     return rows, checks
 
 
@@ -151,8 +167,10 @@ def prospect_part(cu, emcee, quick):
     ess_e2 = nw / te.max() / (t_e2 / steps)
     rows = []
     # cuticle with emcee's default move (like for like), then with its own default
-    # (`cuticle sample --moves de:0.8,snooker:0.2`).
-    for label, moves in [("stretch", "stretch"), ("de:0.8,snooker:0.2", [("de", 0.8), ("snooker", 0.2)])]:
+    # (`cuticle sample --moves t:0.7,de:0.2,snooker:0.1`) and its previous one (de:0.8,snooker:0.2).
+    for label, moves in [("stretch", "stretch"),
+                         ("t:0.7,de:0.2,snooker:0.1", [("t", 0.7), ("de", 0.2), ("snooker", 0.1)]),
+                         ("de:0.8,snooker:0.2", [("de", 0.8), ("snooker", 0.2)])]:
         run = obj.sample(n_walkers=nw, n_steps=steps, initial=p0, moves=moves, seed=4)
         tc = tau_of(run["chain"], disc)
         step_c = run["seconds"] / steps
@@ -185,7 +203,9 @@ def main():
              "cuticle.Gaussian (Rust). tau by emcee.autocorr.integrated_time on both chains "
              "(10 % discarded). ESS = kept steps x walkers / tau_max.",
              f"Bar: tau ratio within {TAU_TOL:.0%} (stretch and DE). The issue quotes emcee at "
-             "852 (stretch) and 2,309 (DE) ESS/s on its machine; goal for cuticle >= 50x."]
+             "852 (stretch) and 2,309 (DE) ESS/s on its machine; goal for cuticle >= 50x. Row "
+             "`t (emcee: de)`: cuticle's Student-t independence move (emcee has none) against "
+             "emcee's faster move, DE (same run as the DE row)."]
     write_table("samplers_gaussian10", header, rows, "emcee vs cuticle: 10-D Gaussian", notes)
     for r in rows:
         checks.append((f"ESS/s ratio {r[0]} >= 50x", r[15] >= 50, a.timing_bars, f"{r[15]:.0f}x"))
@@ -203,7 +223,9 @@ def main():
                  "ESS/s emcee (prosail) = walkers / tau_max / (wall per step of emcee on prosail's "
                  "numpy PROSPECT-D), tau_max from emcee (its default stretch move) on the same posterior "
                  "(cuticle's density). Rows: cuticle with the stretch move (like for like) and with "
-                 "its `cuticle sample` default de:0.8,snooker:0.2. Target ratio >= 100x."]
+                 "its `cuticle sample` default t:0.7,de:0.2,snooker:0.1 (the Student-t independence "
+                 "move fitted to the other half of the ensemble, with DE and snooker), and the "
+                 "previous default de:0.8,snooker:0.2. Target ratio >= 100x."]
         write_table("samplers_prospect", header, row, "emcee vs cuticle: PROSPECT-D posterior",
                     notes)
         like = row[0]

@@ -1,7 +1,7 @@
 //! The red–blue sweep shared by the plain and the tempered ensemble, and the start-up checks.
 
 use super::error::McmcError;
-use super::moves::MoveSet;
+use super::moves::{Fitted, MoveSet};
 use super::rng::{KeyPrefix, StreamRng, TAG_STEP, TAG_WALKER};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
@@ -61,6 +61,7 @@ pub(crate) struct Scratch {
     complement: Vec<usize>,
     buf: Vec<f64>,
     results: Vec<WalkerResult>,
+    fitted: Fitted,
 }
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -117,6 +118,7 @@ where
         complement,
         buf,
         results,
+        fitted,
     } = scratch;
     let mut srng = StreamRng::new(&[TAG_STEP, key[0], key[1], key[2]]);
     let move_index = moves.draw(&mut srng);
@@ -143,11 +145,13 @@ where
         let pos: &[f64] = w.pos;
         let (lp, ll): (&[f64], &[f64]) = (w.lp, w.ll);
         let comp: &[usize] = complement;
+        mv.prepare(pos, comp, d, fitted);
+        let fit: &Fitted = fitted;
         let walker_key = KeyPrefix::new(&[TAG_WALKER, key[0], key[1], key[2]]);
         let work = |(&i, q): (&usize, &mut [f64])| -> WalkerResult {
             let mut rng = walker_key.stream(&[i as u64]);
             let x = &pos[i * d..(i + 1) * d];
-            let f = mv.propose(x, pos, comp, &mut rng, q);
+            let f = mv.propose(x, pos, comp, fit, &mut rng, q);
             let ln_u = rng.uniform().ln();
             if f == f64::NEG_INFINITY {
                 return WalkerResult::default();
@@ -251,7 +255,7 @@ pub(crate) fn check_walker_count(
             needed: 2 * dim,
         });
     }
-    moves.check_walkers(n_walkers)
+    moves.check_walkers(n_walkers, dim)
 }
 
 /// emcee's `walkers_independent`: centre each parameter, scale it by its largest deviation and

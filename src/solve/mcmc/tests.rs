@@ -344,7 +344,8 @@ fn gaussian10_check(
 /// Tolerances: |mean − truth| < 3 MCSE ([`mcse_mean_ensemble`]) for each of the 10 means, and sd
 /// within 5 % (the sd's own MC error is ≈ 0.7 %, so 5 % is > 6σ). A correct sampler fails the
 /// 10 mean checks of one seed with probability ≈ 3 %; over 16 seeds × 10 parameters at this
-/// length the mean z² was 1.07 (DE) and 0.99 (stretch), i.e. the MCSE is calibrated. (At
+/// length the mean z² was 1.07 (DE) and 0.99 (stretch) (session 8, also the Student-t move:
+/// 1.07, DE 0.91, stretch 0.99), i.e. the MCSE is calibrated. (At
 /// 5 000 steps it was 1.4: short chains underestimate τ, hence the length.)
 #[test]
 fn ensemble_stretch_gaussian10_moments() {
@@ -361,6 +362,13 @@ fn ensemble_de_gaussian10_moments() {
         200,
         22,
     );
+}
+
+/// Same target, the Student-t independence move alone (40 walkers: complements of 20 for a
+/// 10-D covariance).
+#[test]
+fn ensemble_student_t_gaussian10_moments() {
+    gaussian10_check(vec![(Move::student_t(), 1.0)], 40, 20_000, 200, 24);
 }
 
 /// Same target, a weighted mixture of all three moves.
@@ -436,6 +444,7 @@ fn calibration_gaussian10_mean_z_scores() {
         .map(|v| v.parse().unwrap())
         .unwrap_or(20000);
     for (name, mv) in [
+        ("student-t", Move::student_t()),
         ("de", Move::differential_evolution()),
         ("stretch", Move::stretch()),
     ] {
@@ -602,6 +611,7 @@ fn ensemble_ks_correct_target_passes_wrong_target_fails() {
         Move::stretch(),
         Move::differential_evolution(),
         Move::snooker(),
+        Move::student_t(),
     ]
     .into_iter()
     .enumerate()
