@@ -392,7 +392,7 @@ impl Fitted {
             let g = rng.normal();
             w += g * g;
         }
-        if !(w > 0.0) {
+        if w.is_nan() || w <= 0.0 {
             out.copy_from_slice(x);
             return f64::NEG_INFINITY;
         }
