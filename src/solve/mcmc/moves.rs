@@ -387,11 +387,7 @@ impl Fitted {
             return f64::NEG_INFINITY;
         }
         let nu = f64::from(df);
-        let mut w = 0.0;
-        for _ in 0..df {
-            let g = rng.normal();
-            w += g * g;
-        }
+        let w = chi_squared(nu, rng);
         if w.is_nan() || w <= 0.0 {
             out.copy_from_slice(x);
             return f64::NEG_INFINITY;
@@ -430,6 +426,33 @@ impl Fitted {
         }
         let k = -0.5 * (nu + d as f64);
         k * ((dx / nu).ln_1p() - (dq / nu).ln_1p())
+    }
+}
+
+/// A χ²_ν deviate: 2·Gamma(ν/2) by Marsaglia & Tsang (2000) — one normal and one uniform per
+/// try, ~1.02 tries at ν = 10 — with the `U^{1/a}` boost for shape a < 1 (ν = 1).
+#[inline]
+fn chi_squared(nu: f64, rng: &mut StreamRng) -> f64 {
+    let a = 0.5 * nu;
+    let (shape, boost) = if a < 1.0 {
+        (a + 1.0, rng.uniform().powf(1.0 / a))
+    } else {
+        (a, 1.0)
+    };
+    let d = shape - 1.0 / 3.0;
+    let c = 1.0 / (9.0 * d).sqrt();
+    loop {
+        let x = rng.normal();
+        let v = 1.0 + c * x;
+        if v <= 0.0 {
+            continue;
+        }
+        let v = v * v * v;
+        let u = rng.uniform();
+        let x2 = x * x;
+        if u < 1.0 - 0.0331 * x2 * x2 || u.ln() < 0.5 * x2 + d * (1.0 - v + v.ln()) {
+            return 2.0 * d * v * boost;
+        }
     }
 }
 
@@ -788,6 +811,24 @@ mod tests {
         assert!(Move::StudentT { df: 0, scale: 1.0 }.validate().is_err());
         assert!(Move::StudentT { df: 5, scale: 0.0 }.validate().is_err());
         assert_eq!(Move::from_name("t").unwrap(), Move::student_t());
+    }
+
+    /// χ²_ν deviates: mean ν and variance 2ν (ν = 1, 3, 10), within 5 standard errors.
+    #[test]
+    fn chi_squared_deviates_have_the_right_moments() {
+        for nu in [1.0, 3.0, 10.0] {
+            let mut r = StreamRng::new(&[nu as u64]);
+            let n = 200_000;
+            let xs: Vec<f64> = (0..n).map(|_| chi_squared(nu, &mut r)).collect();
+            let m = xs.iter().sum::<f64>() / n as f64;
+            let v = xs.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1) as f64;
+            let se_m = (2.0 * nu / n as f64).sqrt();
+            // Var(s²) ≈ (μ₄ − σ⁴)/n, with μ₄ = (3 + 12/ν)σ⁴ and σ² = 2ν: (8ν² + 48ν)/n.
+            let se_v = ((8.0 * nu * nu + 48.0 * nu) / n as f64).sqrt();
+            assert!((m - nu).abs() < 5.0 * se_m, "ν = {nu}: mean {m}");
+            assert!((v - 2.0 * nu).abs() < 5.0 * se_v, "ν = {nu}: variance {v}");
+            assert!(xs.iter().all(|&x| x > 0.0));
+        }
     }
 
     #[test]
