@@ -315,6 +315,8 @@ impl Move {
 pub(crate) struct Fitted {
     mean: Vec<f64>,
     chol: Vec<f64>,
+    /// Scratch: one walker's deviation from the mean.
+    dev: Vec<f64>,
     /// False when the covariance is not positive definite (too few or degenerate walkers):
     /// every proposal of the group is then rejected, which leaves the target invariant.
     ok: bool,
@@ -343,18 +345,23 @@ impl Fitted {
         // Lower triangle of scale²·S.
         let f = scale * scale / (n - 1) as f64;
         let c = &mut self.chol;
+        self.dev.clear();
+        self.dev.resize(d, 0.0);
+        let dev = &mut self.dev;
         for &j in complement {
-            let x = row(j);
-            for a in 0..d {
-                let da = x[a] - self.mean[a];
-                for b in 0..=a {
-                    c[a * d + b] += da * (x[b] - self.mean[b]);
+            for ((e, x), m) in dev.iter_mut().zip(row(j)).zip(&self.mean) {
+                *e = x - m;
+            }
+            for (a, crow) in c.chunks_exact_mut(d).enumerate() {
+                let da = dev[a];
+                for (cb, db) in crow[..=a].iter_mut().zip(dev.iter()) {
+                    *cb += da * db;
                 }
             }
         }
-        for a in 0..d {
-            for b in 0..=a {
-                c[a * d + b] *= f;
+        for (a, crow) in c.chunks_exact_mut(d).enumerate() {
+            for cb in &mut crow[..=a] {
+                *cb *= f;
             }
         }
         // In-place Cholesky (lower), rejecting a non-positive pivot.

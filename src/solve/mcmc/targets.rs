@@ -30,19 +30,20 @@ impl LogDensity for Gaussian {
         self.mean.len()
     }
     fn log_density(&self, x: &[f64]) -> f64 {
-        // −½ δᵀPδ with δ = x − μ formed once (on the stack up to 32 dimensions).
-        let d = self.mean.len();
-        let mut small = [0.0; 32];
-        let mut big = Vec::new();
-        let dx: &mut [f64] = if d <= small.len() {
-            &mut small[..d]
-        } else {
-            big.resize(d, 0.0);
-            &mut big
-        };
-        for ((o, xi), mi) in dx.iter_mut().zip(x).zip(&self.mean) {
-            *o = xi - mi;
+        // −½ δᵀPδ with δ = x − μ. Dimensions up to 16 take a path compiled for their size
+        // (fixed-length loops that the compiler unrolls and vectorizes: the cross-check's
+        // 10-D target is ~2× cheaper than through runtime-length slices).
+        macro_rules! fixed {
+            ($($n:literal)*) => {
+                match self.mean.len() {
+                    $($n => return quad_fixed::<$n>(&self.prec, &self.mean, x),)*
+                    _ => {}
+                }
+            };
         }
+        fixed!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16);
+        let d = self.mean.len();
+        let dx: Vec<f64> = x.iter().zip(&self.mean).map(|(xi, mi)| xi - mi).collect();
         let mut q = 0.0;
         for (row, di) in self.prec.chunks_exact(d).zip(dx.iter()) {
             let s: f64 = row.iter().zip(dx.iter()).map(|(p, v)| p * v).sum();
@@ -50,6 +51,35 @@ impl LogDensity for Gaussian {
         }
         -0.5 * q
     }
+}
+
+/// `−½ δᵀPδ` for an `N`-dimensional target: `s = P δ` accumulated column by column (P is
+/// symmetric: row j is column j), then `δ·s`.
+#[inline]
+fn quad_fixed<const N: usize>(prec: &[f64], mean: &[f64], x: &[f64]) -> f64 {
+    let (Some(prec), Some(mean), Some(x)) = (
+        prec.get(..N * N),
+        mean.get(..N).and_then(|m| <&[f64; N]>::try_from(m).ok()),
+        x.get(..N).and_then(|v| <&[f64; N]>::try_from(v).ok()),
+    ) else {
+        return f64::NAN;
+    };
+    let mut dx = [0.0; N];
+    for k in 0..N {
+        dx[k] = x[k] - mean[k];
+    }
+    let mut s = [0.0; N];
+    for (j, row) in prec.chunks_exact(N).enumerate() {
+        let row: &[f64; N] = row.try_into().expect("chunks of N");
+        for k in 0..N {
+            s[k] += row[k] * dx[j];
+        }
+    }
+    let mut q = 0.0;
+    for k in 0..N {
+        q += s[k] * dx[k];
+    }
+    -0.5 * q
 }
 
 /// A `d`-dimensional normal with covariance eigenvalues log-spaced from 1 to `cond`, rotated by
@@ -251,5 +281,38 @@ impl LogPosterior for GaussEvidence {
         let q: f64 = x.iter().zip(&self.mu).map(|(a, m)| (a - m) * (a - m)).sum();
         -0.5 * d * (2.0 * std::f64::consts::PI * self.sigma * self.sigma).ln()
             - q / (2.0 * self.sigma * self.sigma)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The size-specialised path and the general one give −½ δᵀPδ (direct double sum), for
+    /// sizes on both sides of the specialisation limit.
+    #[test]
+    fn gaussian_log_density_matches_the_quadratic_form() {
+        for d in [1usize, 3, 10, 16, 17, 24] {
+            let t = correlated_gaussian(d.max(2), 50.0, 3);
+            let t = if d == 1 {
+                Gaussian {
+                    mean: vec![0.5],
+                    prec: vec![2.0],
+                    cov: vec![0.5],
+                }
+            } else {
+                t
+            };
+            let n = t.mean.len();
+            let x: Vec<f64> = (0..n).map(|k| 0.3 * k as f64 - 1.1).collect();
+            let mut q = 0.0;
+            for a in 0..n {
+                for b in 0..n {
+                    q += (x[a] - t.mean[a]) * t.prec[a * n + b] * (x[b] - t.mean[b]);
+                }
+            }
+            let got = t.log_density(&x);
+            assert!((got + 0.5 * q).abs() <= 1e-12 * q.abs().max(1.0), "d = {n}: {got} vs {}", -0.5 * q);
+        }
     }
 }
