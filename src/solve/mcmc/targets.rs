@@ -312,7 +312,11 @@ mod tests {
                 }
             }
             let got = t.log_density(&x);
-            assert!((got + 0.5 * q).abs() <= 1e-12 * q.abs().max(1.0), "d = {n}: {got} vs {}", -0.5 * q);
+            assert!(
+                (got + 0.5 * q).abs() <= 1e-12 * q.abs().max(1.0),
+                "d = {n}: {got} vs {}",
+                -0.5 * q
+            );
         }
     }
 }
