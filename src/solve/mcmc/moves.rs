@@ -1,6 +1,7 @@
-//! Ensemble proposals: stretch, differential evolution and snooker, mixable with weights.
+//! Ensemble proposals: stretch, differential evolution, snooker and Student-t independence,
+//! mixable with weights.
 //!
-//! All three are red–blue ("ensemble split") moves: the walkers are dealt into groups, and each
+//! All four are red–blue ("ensemble split") moves: the walkers are dealt into groups, and each
 //! group is updated in turn with proposals built from the *complement* (all walkers outside the
 //! group, at their current positions). Conditional on the complement, each walker's update is a
 //! Metropolis–Hastings step that leaves the target invariant, so the whole sweep does too
@@ -13,10 +14,14 @@
 //! | stretch (Goodman & Weare 2010, eq. 7–10) | `q = c + z (x − c)`, `g(z) ∝ 1/√z` on `[1/a, a]` | `(d − 1) ln z` | 2 | 1 walker |
 //! | differential evolution (ter Braak 2006; Nelson et al. 2014; emcee `DEMove`) | `q = x + γ (c₁ − c₂)`, `γ = γ₀ (1 + σ N(0,1))` | 0 | 2 | 2 walkers |
 //! | snooker (ter Braak & Vrugt 2008, eq. 4 and Fig. 1) | `q = x + γ ((c₁ − c₂)·e) e`, `e = (x − z)/‖x − z‖`, `γ ~ U[γmin, γmax]` | `(d − 1) ln(‖q − z‖ / ‖x − z‖)` | 3 | 3 walkers |
+//! | Student-t independence (as emcee's `KDEMove`, with a fitted t instead of a KDE) | `q ~ t_ν(μ_c, s² S_c)`, the complement's mean and sample covariance | `ln t(x) − ln t(q)` | 2 | d + 1 walkers |
 //!
 //! Defaults: stretch `a = 2`; DE `γ₀ = 2.38/√(2d)`, `σ = 10⁻⁵` (as emcee, where σ scales γ
 //! rather than adding isotropic noise, which keeps the move affine invariant); snooker
-//! `γ ~ U[1.2, 2.2]` (ter Braak & Vrugt 2008). Stretch and DE split the ensemble in two, as
+//! `γ ~ U[1.2, 2.2]` (ter Braak & Vrugt 2008); Student-t `ν = 10`, `s = 1`. The t proposal
+//! depends on the complement only, so conditional on it each update is an independence
+//! Metropolis–Hastings step (the same argument as for the other moves); its heavy tails keep it
+//! safe where the fit is poor, where it is simply rarely accepted. Stretch and DE split the ensemble in two, as
 //! emcee 3.1.6's `StretchMove` and `DEMove`; snooker in three (emcee's `DESnookerMove`: four).
 //! Halves keep the parallel batches even: 32 walkers in three groups of 11, 11, 10 on two
 //! threads took 17 % longer per step than in two groups of 16 (PROSPECT-D posterior). The
