@@ -256,9 +256,10 @@ pub enum SampleError {
     /// Objective set-up (priors, start).
     #[error(transparent)]
     Objective(#[from] ObjectiveError),
-    /// Sampler refusal.
+    /// Sampler refusal. Not marked as the error's source: the message already holds it, and
+    /// a chained report (`{:#}`) would print it twice.
     #[error("sampler: {0}")]
-    Mcmc(#[from] McmcError),
+    Mcmc(McmcError),
     /// A setting out of range.
     #[error("{field} = {value}: {reason}")]
     Setting {
@@ -1056,6 +1057,12 @@ impl SavedTemperedRun {
 /// steps made by this call.
 ///
 /// # Errors
+impl From<McmcError> for SampleError {
+    fn from(e: McmcError) -> Self {
+        SampleError::Mcmc(e)
+    }
+}
+
 /// Sampler errors; [`SampleError::Chain`] when a file cannot be written (the folder then holds
 /// the run up to its last checkpoint, ready for resuming).
 pub fn run_tempered<P: LogPosterior>(

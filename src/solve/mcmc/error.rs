@@ -26,8 +26,9 @@ pub enum McmcError {
     /// A move needs more walkers outside the group being updated than the ensemble has.
     #[error(
         "the {move_name} move needs at least {needed} walkers outside the group being updated, \
-         but {n_walkers} walkers split into {n_groups} groups leave only {available}; use more \
-         walkers"
+         but {n_walkers} walkers split into {n_groups} groups leave only {available}; use at \
+         least {} walkers, or leave the {move_name} move out of the moves",
+        min_walkers(*needed, *n_groups)
     )]
     ComplementTooSmall {
         /// The move's name.
@@ -146,4 +147,16 @@ pub(crate) fn invalid(
         value: value.to_string(),
         reason: reason.into(),
     }
+}
+
+/// The fewest walkers whose smallest complement (`n − ⌈n/k⌉`) holds `needed` walkers.
+fn min_walkers(needed: usize, n_groups: usize) -> usize {
+    if n_groups < 2 {
+        // One group has an empty complement: no walker count helps.
+        return usize::MAX;
+    }
+    // n − ⌈n/k⌉ ≥ n/2 − 1 grows without bound, so the search ends by n = 2·(needed + 1)·k.
+    (needed.max(n_groups)..=2 * (needed + 1) * n_groups)
+        .find(|&n| n - n.div_ceil(n_groups) >= needed)
+        .unwrap_or(usize::MAX)
 }

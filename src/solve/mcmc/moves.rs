@@ -818,7 +818,16 @@ mod tests {
         assert_eq!(q, x);
         // And the walker check names the need.
         let set = MoveSet::single(Move::student_t()).unwrap();
-        assert!(set.check_walkers(12, 6).is_err());
+        let e = set.check_walkers(12, 6).unwrap_err().to_string();
+        assert!(
+            e.contains("needs at least 7") && e.contains("use at least 14 walkers"),
+            "{e}"
+        );
+        let e = MoveSet::single(Move::snooker())
+            .unwrap()
+            .check_walkers(4, 2)
+            .unwrap_err();
+        assert!(e.to_string().contains("use at least 5 walkers"), "{e}");
         assert!(set.check_walkers(14, 6).is_ok());
         assert!(Move::StudentT { df: 0, scale: 1.0 }.validate().is_err());
         assert!(Move::StudentT { df: 5, scale: 0.0 }.validate().is_err());
