@@ -118,9 +118,10 @@ fn ensemble_thread_count_does_not_change_chain() {
     let t = correlated_gaussian(4, 100.0, 3);
     let start = ball(&t.mean, &[0.5; 4], 16, 2);
     let moves = vec![
-        (Move::stretch(), 0.5),
+        (Move::stretch(), 0.4),
         (Move::differential_evolution(), 0.3),
         (Move::snooker(), 0.2),
+        (Move::student_t(), 0.1),
     ];
     let mut serial = EnsembleSampler::new(
         &t,
@@ -156,8 +157,9 @@ fn ensemble_resume_to_total_is_bit_identical() {
     let t = correlated_gaussian(3, 10.0, 4);
     let start = ball(&t.mean, &[0.3; 3], 10, 5);
     let moves = vec![
-        (Move::stretch(), 0.6),
-        (Move::differential_evolution(), 0.4),
+        (Move::stretch(), 0.4),
+        (Move::differential_evolution(), 0.3),
+        (Move::student_t(), 0.3),
     ];
     let mut full = EnsembleSampler::new(&t, config(moves.clone()), &start, 77).unwrap();
     full.run_to(200).unwrap();
