@@ -7,7 +7,7 @@
 //!
 //! | check | bar |
 //! | --- | --- |
-//! | correlated 10-D Gaussian (cond 10³), stretch / DE / mixture | every mean within 3 MCSE, every sd within 5 % |
+//! | correlated 10-D Gaussian (cond 10³), stretch / DE / Student-t / mixtures | every mean within 3 MCSE, every sd within 5 % |
 //! | Rosenbrock (emcee's), mixture of moves | means within 3 MCSE, variances within 3.5 MCSE, sd(x₁) within 5 % |
 //! | bimodal mixture, tempered, 2-D and 6-D | weight of the first mode within ±0.03 of 2/3 |
 //! | bimodal, plain stretch ensemble | the modes-not-mixing warning fires (and the weight is wrong) |
@@ -276,7 +276,9 @@ fn rosenbrock() -> Vec<McmcCheck> {
         let start = ball(&[1.0, 1.0], &[0.1, 0.1], 32, 6);
         let mut s =
             EnsembleSampler::new(Rosenbrock, config(moves)?.with_store_every(10), &start, 6)?;
-        s.run_to(200_000)?;
+        // 400 000 steps, as `tests::ensemble_rosenbrock_moments` (at 200 000 the far tails of
+        // x₂ are not yet visited from some seeds, this one included: z −3.4 and −5.3).
+        s.run_to(400_000)?;
         let d = s.chain().chain(1000, 1, false)?;
         let truth = [(1.0, 10.0), (11.0, 240.1)];
         let mut out = Vec::new();
@@ -578,12 +580,29 @@ pub fn validate_mcmc() -> McmcValidation {
                 23,
             )
         }),
+        Box::new(|| {
+            gaussian10(
+                "ensemble Student-t",
+                vec![(Move::student_t(), 1.0)],
+                200,
+                24,
+            )
+        }),
+        Box::new(|| {
+            gaussian10(
+                "ensemble t+DE+snooker (sample default)",
+                MoveSet::t_de_snooker().entries().to_vec(),
+                200,
+                25,
+            )
+        }),
         Box::new(|| tempered_bimodal(2, 31)),
         Box::new(|| tempered_bimodal(6, 32)),
         Box::new(plain_bimodal_warns),
         Box::new(|| ks(Move::stretch(), 40)),
         Box::new(|| ks(Move::differential_evolution(), 41)),
         Box::new(|| ks(Move::snooker(), 42)),
+        Box::new(|| ks(Move::student_t(), 43)),
         Box::new(snooker10),
         Box::new(evidence),
     ];
@@ -622,10 +641,11 @@ mod tests {
         assert!(!f[0].passed && f[0].quantity.contains("run failed"));
     }
 
-    /// The whole table, as `cuticle validate mcmc` prints it (≈ 20 s at opt-level 2 on two
-    /// cores): `cargo test --lib validate_mcmc_full -- --ignored --nocapture`.
+    /// The whole table, as `cuticle validate mcmc` prints it (≈ 4 s at opt-level 3 on two
+    /// cores): `cargo test --lib validate_mcmc_full -- --nocapture`. Not ignored: the installed
+    /// check must pass (session 8 found its Rosenbrock run still at the 200 000 steps the unit
+    /// test had left).
     #[test]
-    #[ignore]
     fn validate_mcmc_full_table() {
         let v = validate_mcmc();
         println!("{}", v.table());
