@@ -97,8 +97,8 @@ pub struct SampleSpec {
     pub resume: bool,
     /// Draw a progress bar on standard error.
     pub progress: bool,
-    /// Ensemble moves (default [`MoveSet::t_de_snooker`]).
-    pub moves: MoveSet,
+    /// Ensemble moves; `None` (the default): [`MoveSet::for_dim`] of the free parameter count.
+    pub moves: Option<MoveSet>,
     /// How the likelihood treats residuals that are correlated along wavelength (default
     /// independent; see [`ResidualCorrelation`]).
     pub residual_correlation: ResidualCorrelation,
@@ -240,7 +240,7 @@ impl Default for SampleSpec {
             chain_dir: None,
             resume: false,
             progress: false,
-            moves: MoveSet::t_de_snooker(),
+            moves: None,
             residual_correlation: ResidualCorrelation::White,
         }
     }
@@ -1177,7 +1177,7 @@ pub fn sample(
 
     let config = EnsembleConfig::default()
         .with_store_chain(false)
-        .with_moves(spec.moves.clone());
+        .with_moves(spec.moves.clone().unwrap_or_else(|| MoveSet::for_dim(dim)));
     let (mut sampler, mut pos_all, mut lp_all, mut files) = match (&spec.chain_dir, spec.resume) {
         (Some(dir), true) => {
             let (state, pos, lp) = resume_prefix(dir, &names)?;

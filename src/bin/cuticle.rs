@@ -209,9 +209,11 @@ enum Cmd {
         #[arg(long, default_value_t = 50.0)]
         tau_factor: f64,
         /// Ensemble moves NAME[:WEIGHT],… of stretch, de, snooker, t (Student-t independence
-        /// proposal fitted to the other half of the ensemble).
-        #[arg(long, default_value = "t:0.7,de:0.2,snooker:0.1")]
-        moves: String,
+        /// proposal fitted to the other half of the ensemble). Default: t:0.7,de:0.2,snooker:0.1
+        /// up to 10 free parameters, de:0.8,snooker:0.2 above (where the t fit to half the
+        /// walkers is too noisy to be accepted).
+        #[arg(long)]
+        moves: Option<String>,
         /// Burn-in steps (default 2τ, at least 10 % of the run).
         #[arg(long)]
         burn: Option<u64>,
@@ -1054,8 +1056,13 @@ fn run(cli: Cli) -> Result<()> {
                 chain_dir: chains,
                 resume,
                 progress: !quiet && std::io::IsTerminal::is_terminal(&std::io::stderr()),
-                moves: cuticle::solve::mcmc::MoveSet::parse(&moves)
-                    .map_err(|e| anyhow::anyhow!("--moves {moves}: {e}"))?,
+                moves: match &moves {
+                    Some(m) => Some(
+                        cuticle::solve::mcmc::MoveSet::parse(m)
+                            .map_err(|e| anyhow::anyhow!("--moves {m}: {e}"))?,
+                    ),
+                    None => None,
+                },
                 residual_correlation: cuticle::sample::ResidualCorrelation::parse(
                     &residual_correlation,
                 )

@@ -16,8 +16,9 @@
 //!   is smooth), which counts ~(1−ρ)/(1+ρ) of the bands as independent information;
 //! - priors are uniform over the model's physical ranges (the inversion's bounds); held
 //!   parameters keep the study's values (Cbrown 0, α 40°, the window conventions);
-//! - the ensemble sampler (`cuticle sample`'s default moves: Student-t 0.7 + DE 0.2 + snooker
-//!   0.1; max(32, 4·dim) walkers) starts around the
+//! - the ensemble sampler (`cuticle sample`'s default moves,
+//!   [`MoveSet::for_dim`](crate::solve::mcmc::MoveSet::for_dim): Student-t 0.7 + DE 0.2 +
+//!   snooker 0.1 at these ≤ 6 free parameters; max(32, 4·dim) walkers) starts around the
 //!   posterior mode (LM) and stops once the chain is longer than `tau_factor`·τ with τ stable,
 //!   or at `max_steps` (then the row says it did not converge, and why).
 //!
@@ -33,7 +34,6 @@ use super::{invert_leaf, FreeSet, InvertOptions};
 use crate::fit::FitSpec;
 use crate::problem::Observation;
 use crate::sample::{sample, ResidualCorrelation, SampleSpec};
-use crate::solve::mcmc::MoveSet;
 use cuticle_models::prospect_d::PARAMS;
 use cuticle_models::Geometry;
 use rayon::prelude::*;
@@ -259,7 +259,7 @@ pub fn sample_leaf(
         max_steps: options.max_steps,
         tau_factor: options.tau_factor,
         seed,
-        moves: MoveSet::t_de_snooker(),
+        moves: None,
         residual_correlation: options.residual_correlation,
         ..Default::default()
     };

@@ -605,8 +605,25 @@ impl MoveSet {
         Self::new(entries)
     }
 
+    /// `cuticle sample`'s default for a `dim`-parameter posterior: [`MoveSet::t_de_snooker`] up
+    /// to [`MoveSet::T_MAX_DIM`] parameters, [`MoveSet::de_snooker`] above. The Student-t
+    /// proposal is fitted to half the ensemble (2·dim walkers with the default count), whose
+    /// covariance estimate gets noisier with the dimension: measured τ (steps), t-mix against
+    /// DE + snooker: 8.8 vs 23 at 6-D (PROSPECT-D), 21 vs 34 at 10-D (t alone, Gaussian), 269 vs
+    /// 137 at 37-D (`leaf_mirror` with 36 per-band c(λ); t acceptance 0.06).
+    pub fn for_dim(dim: usize) -> Self {
+        if dim <= Self::T_MAX_DIM {
+            Self::t_de_snooker()
+        } else {
+            Self::de_snooker()
+        }
+    }
+
+    /// Largest dimension for which [`MoveSet::for_dim`] picks the Student-t mix.
+    pub const T_MAX_DIM: usize = 10;
+
     /// Student-t 0.7 + differential evolution 0.2 + snooker 0.1: the default of `cuticle
-    /// sample`. The Student-t independence move does most of the mixing on the near-Gaussian
+    /// sample` up to [`MoveSet::T_MAX_DIM`] parameters. The Student-t independence move does most of the mixing on the near-Gaussian
     /// posteriors of leaf models (PROSPECT-D, one leaf, 32 walkers: τ 8.7 steps against 24 for
     /// [`MoveSet::de_snooker`] and 71 for stretch); DE and snooker keep the chain moving where
     /// the posterior is curved, bounded or multimodal and the fitted t is a poor proposal.
@@ -850,6 +867,15 @@ mod tests {
             assert!((v - 2.0 * nu).abs() < 5.0 * se_v, "ν = {nu}: variance {v}");
             assert!(xs.iter().all(|&x| x > 0.0));
         }
+    }
+
+    /// `cuticle sample`'s default: the Student-t mix up to 10 parameters, DE + snooker above.
+    #[test]
+    fn default_moves_follow_the_dimension() {
+        let has_t = |m: &MoveSet| m.entries().iter().any(|(mv, _)| mv.name() == "student-t");
+        assert!(has_t(&MoveSet::for_dim(6)) && has_t(&MoveSet::for_dim(MoveSet::T_MAX_DIM)));
+        assert!(!has_t(&MoveSet::for_dim(MoveSet::T_MAX_DIM + 1)) && !has_t(&MoveSet::for_dim(37)));
+        assert_eq!(MoveSet::for_dim(37), MoveSet::de_snooker());
     }
 
     #[test]
