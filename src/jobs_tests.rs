@@ -180,6 +180,53 @@ fn sample_resumed_from_a_crash_equals_one_straight_run() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A plain run records its moves in `state.json`: a resume without moves continues with them
+/// (the same chain as one straight run with those moves), and other moves asked for by name
+/// are refused naming `moves` and the saved ones.
+#[test]
+fn sample_resume_keeps_the_saved_moves_and_refuses_others() {
+    use crate::solve::mcmc::MoveSet;
+    let dir = tmpdir("resume-moves");
+    let (m, obs) = one_leaf(8);
+    let spec = |dir: PathBuf, steps: u64, resume: bool, moves: Option<MoveSet>| SampleSpec {
+        max_steps: steps,
+        tau_factor: 0.0,
+        seed: 6,
+        chain_dir: Some(dir),
+        resume,
+        moves,
+        ..SampleSpec::default()
+    };
+    let stretch = || Some(MoveSet::parse("stretch").unwrap());
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    sample(
+        m.clone(),
+        obs.clone(),
+        &spec(a.clone(), 300, false, stretch()),
+    )
+    .unwrap();
+    let e = sample(
+        m.clone(),
+        obs.clone(),
+        &spec(a.clone(), 600, true, Some(MoveSet::de_snooker())),
+    )
+    .unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.starts_with("moves = ") && msg.contains("`stretch:1`"),
+        "{msg}"
+    );
+    sample(m.clone(), obs.clone(), &spec(a.clone(), 600, true, None)).unwrap();
+    sample(m, obs, &spec(b.clone(), 600, false, stretch())).unwrap();
+    let ca = std::fs::read(a.join("chain.csv")).unwrap();
+    let cb = std::fs::read(b.join("chain.csv")).unwrap();
+    assert!(
+        ca == cb,
+        "resumed chain (saved moves) differs from the straight run"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn sample_bad_settings_are_errors_naming_the_field() {
     let (m, obs) = one_leaf(9);

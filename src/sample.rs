@@ -7,8 +7,9 @@
 //! With a chain folder the run writes, as it goes:
 //! - `chain.csv` — append-only, one row per stored step and walker
 //!   (`step,walker,<parameters…>,log_posterior`), flushed every [`FLUSH_EVERY`] steps;
-//! - `state.json` — the sampler state (walkers, counters, RNG seed) after the last flushed
-//!   step, replaced atomically (temp file + rename) so it is never half-written;
+//! - `state.json` — the sampler state (walkers, counters, RNG seed) and the moves after the
+//!   last flushed step, replaced atomically (temp file + rename) so it is never half-written;
+//!   a resume continues with the saved moves and refuses other moves asked for by name;
 //! - `summary.json` — the report, at the end.
 //!
 //! A run that dies loses at most the unflushed steps: `resume` reads `state.json`, keeps the
@@ -427,6 +428,27 @@ impl SampleReport {
 struct ChainFiles {
     dir: PathBuf,
     csv: std::io::BufWriter<std::fs::File>,
+    /// Moves recorded in a plain run's `state.json` (so a resume keeps them).
+    moves: Option<MoveSet>,
+}
+
+/// A plain run's `state.json`: the sampler state and, since session 8, the moves it ran with
+/// (absent in older files; then a resume uses the moves it is given).
+#[derive(Serialize)]
+struct PlainStateOut<'a> {
+    #[serde(flatten)]
+    state: &'a EnsembleState,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    moves: Option<&'a MoveSet>,
+}
+
+/// [`PlainStateOut`] read back.
+#[derive(Deserialize)]
+struct PlainStateIn {
+    #[serde(flatten)]
+    state: EnsembleState,
+    #[serde(default)]
+    moves: Option<MoveSet>,
 }
 
 impl ChainFiles {
@@ -463,6 +485,7 @@ impl ChainFiles {
         Ok(Self {
             dir: dir.to_path_buf(),
             csv,
+            moves: None,
         })
     }
 
@@ -476,6 +499,7 @@ impl ChainFiles {
         Ok(Self {
             dir: dir.to_path_buf(),
             csv: std::io::BufWriter::new(f),
+            moves: None,
         })
     }
 
@@ -508,8 +532,12 @@ impl ChainFiles {
     /// Flush the CSV, then replace `state.json` (so the state never runs ahead of the chain).
     fn checkpoint(&mut self, state: &EnsembleState) -> Result<(), SampleError> {
         self.sync()?;
+        let out = PlainStateOut {
+            state,
+            moves: self.moves.as_ref(),
+        };
         let json =
-            serde_json::to_string(state).map_err(|e| McmcError::Serialization(e.to_string()))?;
+            serde_json::to_string(&out).map_err(|e| McmcError::Serialization(e.to_string()))?;
         write_atomic(&Self::state_path(&self.dir), json.as_bytes())
     }
 }
@@ -650,10 +678,11 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SampleError> {
 
 /// Read a saved run: the state and the chain rows up to its step (positions and log
 /// posteriors, step-major). Cuts a longer `chain.csv` back to the state (atomically).
+#[allow(clippy::type_complexity)] // internal: the saved state, its moves, the chain prefix
 fn resume_prefix(
     dir: &Path,
     names: &[String],
-) -> Result<(EnsembleState, Vec<f64>, Vec<f64>), SampleError> {
+) -> Result<(EnsembleState, Option<MoveSet>, Vec<f64>, Vec<f64>), SampleError> {
     let sp = ChainFiles::state_path(dir);
     let text = read_state_text(dir)?;
     if is_tempered_state(&text) {
@@ -664,7 +693,7 @@ fn resume_prefix(
                 .into(),
         });
     }
-    let state: EnsembleState =
+    let PlainStateIn { state, moves } =
         serde_json::from_str(&text).map_err(|e| ChainFiles::chain_err(&sp, e))?;
     let (nw, dim) = (state.n_walkers(), state.dim());
     if dim != names.len() {
@@ -678,7 +707,7 @@ fn resume_prefix(
         });
     }
     let (pos, lp) = chain_prefix(dir, names, nw, state.step())?;
-    Ok((state, pos, lp))
+    Ok((state, moves, pos, lp))
 }
 
 /// The `sampler` value in a tempered run's `state.json`.
@@ -1175,12 +1204,12 @@ pub fn sample(
     let stderr: Vec<Option<f64>> = mode.report.params.iter().map(|p| p.stderr).collect();
     let (lo, hi) = (obj.lower().to_vec(), obj.upper().to_vec());
 
-    let config = EnsembleConfig::default()
+    let mut config = EnsembleConfig::default()
         .with_store_chain(false)
         .with_moves(spec.moves.clone().unwrap_or_else(|| MoveSet::for_dim(dim)));
     let (mut sampler, mut pos_all, mut lp_all, mut files) = match (&spec.chain_dir, spec.resume) {
         (Some(dir), true) => {
-            let (state, pos, lp) = resume_prefix(dir, &names)?;
+            let (state, saved_moves, pos, lp) = resume_prefix(dir, &names)?;
             if state.n_walkers() != nw && spec.walkers.is_some() {
                 return Err(SampleError::Setting {
                     field: "walkers",
@@ -1188,8 +1217,27 @@ pub fn sample(
                     reason: format!("the saved run has {} walkers", state.n_walkers()),
                 });
             }
-            let s = EnsembleSampler::resume(obj, config, state)?;
-            (s, pos, lp, Some(ChainFiles::append(dir)?))
+            // The saved run's moves continue it; other moves asked for by name are refused
+            // (the continuation would not be the uninterrupted run's chain).
+            match (&spec.moves, saved_moves) {
+                (Some(asked), Some(saved)) if *asked != saved => {
+                    return Err(SampleError::Setting {
+                        field: "moves",
+                        value: move_names(asked),
+                        reason: format!(
+                            "the saved run used `{}`; resume without --moves (or with those), or \
+                             start a new run in another --chains folder",
+                            move_names(&saved)
+                        ),
+                    });
+                }
+                (_, Some(saved)) => config = config.with_moves(saved),
+                (_, None) => {}
+            }
+            let s = EnsembleSampler::resume(obj, config.clone(), state)?;
+            let mut files = ChainFiles::append(dir)?;
+            files.moves = Some(config.moves.clone());
+            (s, pos, lp, Some(files))
         }
         (dir, resume) => {
             if resume {
@@ -1227,7 +1275,11 @@ pub fn sample(
                 })
                 .collect();
             let files = match dir {
-                Some(d) => Some(ChainFiles::create(d, &names)?),
+                Some(d) => {
+                    let mut f = ChainFiles::create(d, &names)?;
+                    f.moves = Some(config.moves.clone());
+                    Some(f)
+                }
                 None => None,
             };
             let s = EnsembleSampler::new(obj, config, &initial, spec.seed)?;
@@ -1422,6 +1474,15 @@ pub fn sample(
         write_atomic(&sp, json.as_bytes())?;
     }
     Ok(report)
+}
+
+/// `NAME:WEIGHT,…` of a move set, in the form `--moves` takes.
+fn move_names(m: &MoveSet) -> String {
+    m.entries()
+        .iter()
+        .map(|(mv, w)| format!("{}:{w}", mv.name()))
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 #[cfg(test)]
