@@ -281,6 +281,12 @@ pub enum SampleError {
     },
 }
 
+impl From<McmcError> for SampleError {
+    fn from(e: McmcError) -> Self {
+        SampleError::Mcmc(e)
+    }
+}
+
 /// One parameter of the posterior.
 #[derive(Clone, Debug, Serialize)]
 pub struct PosteriorParam {
@@ -428,8 +434,6 @@ impl SampleReport {
 struct ChainFiles {
     dir: PathBuf,
     csv: std::io::BufWriter<std::fs::File>,
-    /// Moves recorded in a plain run's `state.json` (so a resume keeps them).
-    moves: Option<MoveSet>,
 }
 
 /// A plain run's `state.json`: the sampler state and, since session 8, the moves it ran with
@@ -438,8 +442,7 @@ struct ChainFiles {
 struct PlainStateOut<'a> {
     #[serde(flatten)]
     state: &'a EnsembleState,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    moves: Option<&'a MoveSet>,
+    moves: &'a MoveSet,
 }
 
 /// [`PlainStateOut`] read back.
@@ -485,7 +488,6 @@ impl ChainFiles {
         Ok(Self {
             dir: dir.to_path_buf(),
             csv,
-            moves: None,
         })
     }
 
@@ -499,7 +501,6 @@ impl ChainFiles {
         Ok(Self {
             dir: dir.to_path_buf(),
             csv: std::io::BufWriter::new(f),
-            moves: None,
         })
     }
 
@@ -529,13 +530,11 @@ impl ChainFiles {
         sync_csv(&mut self.csv, &Self::csv_path(&self.dir))
     }
 
-    /// Flush the CSV, then replace `state.json` (so the state never runs ahead of the chain).
-    fn checkpoint(&mut self, state: &EnsembleState) -> Result<(), SampleError> {
+    /// Flush the CSV, then replace `state.json` (so the state never runs ahead of the chain)
+    /// with the sampler's state and the moves it runs with.
+    fn checkpoint(&mut self, state: &EnsembleState, moves: &MoveSet) -> Result<(), SampleError> {
         self.sync()?;
-        let out = PlainStateOut {
-            state,
-            moves: self.moves.as_ref(),
-        };
+        let out = PlainStateOut { state, moves };
         let json =
             serde_json::to_string(&out).map_err(|e| McmcError::Serialization(e.to_string()))?;
         write_atomic(&Self::state_path(&self.dir), json.as_bytes())
@@ -1086,12 +1085,6 @@ impl SavedTemperedRun {
 /// steps made by this call.
 ///
 /// # Errors
-impl From<McmcError> for SampleError {
-    fn from(e: McmcError) -> Self {
-        SampleError::Mcmc(e)
-    }
-}
-
 /// Sampler errors; [`SampleError::Chain`] when a file cannot be written (the folder then holds
 /// the run up to its last checkpoint, ready for resuming).
 pub fn run_tempered<P: LogPosterior>(
@@ -1234,10 +1227,8 @@ pub fn sample(
                 (_, Some(saved)) => config = config.with_moves(saved),
                 (_, None) => {}
             }
-            let s = EnsembleSampler::resume(obj, config.clone(), state)?;
-            let mut files = ChainFiles::append(dir)?;
-            files.moves = Some(config.moves.clone());
-            (s, pos, lp, Some(files))
+            let s = EnsembleSampler::resume(obj, config, state)?;
+            (s, pos, lp, Some(ChainFiles::append(dir)?))
         }
         (dir, resume) => {
             if resume {
@@ -1275,11 +1266,7 @@ pub fn sample(
                 })
                 .collect();
             let files = match dir {
-                Some(d) => {
-                    let mut f = ChainFiles::create(d, &names)?;
-                    f.moves = Some(config.moves.clone());
-                    Some(f)
-                }
+                Some(d) => Some(ChainFiles::create(d, &names)?),
                 None => None,
             };
             let s = EnsembleSampler::new(obj, config, &initial, spec.seed)?;
@@ -1307,7 +1294,7 @@ pub fn sample(
             }
             pending += 1;
             if info.step % FLUSH_EVERY == 0 {
-                if let Err(e) = f.checkpoint(st) {
+                if let Err(e) = f.checkpoint(st, &s.config().moves) {
                     io_error = Some(e);
                     return ControlFlow::Break(());
                 }
@@ -1353,7 +1340,7 @@ pub fn sample(
     }
     if let Some(f) = files.as_mut() {
         if pending > 0 {
-            f.checkpoint(sampler.state())?;
+            f.checkpoint(sampler.state(), &sampler.config().moves)?;
         }
     }
     if spec.progress {
