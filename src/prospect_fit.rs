@@ -1451,6 +1451,17 @@ impl Stage<'_> {
         ]
     }
 
+    /// This stage's problem with residual weights `w` (or the merit form).
+    fn problem(&self, w: [f64; 2], merit: bool) -> LeafProblem<'_> {
+        LeafProblem {
+            bands: self.bands,
+            free: self.free,
+            base: self.base,
+            w,
+            merit,
+        }
+    }
+
     /// One LM solve from `x` (updated to its optimum). `uncertainty`: whether the report's
     /// error bars are wanted (the SVD at the optimum is skipped otherwise).
     fn solve_once(
@@ -1461,22 +1472,11 @@ impl Stage<'_> {
         uncertainty: bool,
         tally: &mut Tally,
     ) -> Result<LmReport, InversionError> {
-        let prob = LeafProblem {
-            bands: self.bands,
-            free: self.free,
-            base: self.base,
-            w,
-            merit,
+        let settings = LmSettings {
+            uncertainty,
+            ..self.settings.clone()
         };
-        let report = if uncertainty == self.settings.uncertainty {
-            solve(&prob, x, self.bounds, self.settings)?
-        } else {
-            let settings = LmSettings {
-                uncertainty,
-                ..self.settings.clone()
-            };
-            solve(&prob, x, self.bounds, &settings)?
-        };
+        let report = solve(&self.problem(w, merit), x, self.bounds, &settings)?;
         tally.solves += 1;
         tally.nfev += report.nfev;
         tally.njev += report.njev;
@@ -1522,14 +1522,7 @@ impl Stage<'_> {
                     max_evaluations: 1,
                     ..self.settings.clone()
                 };
-                let prob = LeafProblem {
-                    bands: self.bands,
-                    free: self.free,
-                    base: self.base,
-                    w: [1.0, 1.0],
-                    merit: true,
-                };
-                let unc = solve(&prob, x, self.bounds, &at_end)?;
+                let unc = solve(&self.problem([1.0, 1.0], true), x, self.bounds, &at_end)?;
                 tally.njev += unc.njev;
                 tally.nfev += unc.nfev;
                 report.take_uncertainty(unc);
