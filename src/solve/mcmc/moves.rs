@@ -21,9 +21,9 @@
 //! `γ ~ U[1.2, 2.2]` (ter Braak & Vrugt 2008); Student-t `ν = 10`, `s = 1`. The t proposal
 //! depends on the complement only, so conditional on it each update is an independence
 //! Metropolis–Hastings step (the same argument as for the other moves); its heavy tails keep it
-//! safe where the fit is poor, where it is simply rarely accepted. Stretch and DE split the ensemble in two, as
-//! emcee 3.1.6's `StretchMove` and `DEMove`; snooker in three (emcee's `DESnookerMove`: four).
-//! Halves keep the parallel batches even: 32 walkers in three groups of 11, 11, 10 on two
+//! safe where the fit is poor, where it is simply rarely accepted. Stretch, DE and Student-t
+//! split the ensemble in two, as emcee 3.1.6's `StretchMove` and `DEMove`; snooker in three
+//! (emcee's `DESnookerMove`: four). Halves keep the parallel batches even: 32 walkers in three groups of 11, 11, 10 on two
 //! threads took 17 % longer per step than in two groups of 16 (PROSPECT-D posterior). The
 //! assignment of walkers to groups is reshuffled every step (emcee's `randomize_split`).
 //!
@@ -248,9 +248,9 @@ impl Move {
     ///
     /// `positions` is the whole ensemble (row-major, `dim` per walker) and `complement` the
     /// indices of walkers the move may use. A factor of −∞ marks a degenerate proposal that
-    /// must be rejected (probability zero for continuous targets).
+    /// must be rejected (probability zero for continuous targets). `fit` is the group's
+    /// [`Move::prepare`] result.
     #[inline]
-    /// `fit` is the group's [`Move::prepare`] result.
     pub(crate) fn propose(
         &self,
         x: &[f64],
@@ -623,8 +623,8 @@ impl MoveSet {
     pub const T_MAX_DIM: usize = 10;
 
     /// Student-t 0.7 + differential evolution 0.2 + snooker 0.1: the default of `cuticle
-    /// sample` up to [`MoveSet::T_MAX_DIM`] parameters. The Student-t independence move does most of the mixing on the near-Gaussian
-    /// posteriors of leaf models (PROSPECT-D, one leaf, 32 walkers: τ 8.7 steps against 24 for
+    /// sample` up to [`MoveSet::T_MAX_DIM`] parameters. The Student-t independence move does
+    /// most of the mixing on the near-Gaussian posteriors of leaf models (PROSPECT-D, one leaf, 32 walkers: τ 8.7 steps against 24 for
     /// [`MoveSet::de_snooker`] and 71 for stretch); DE and snooker keep the chain moving where
     /// the posterior is curved, bounded or multimodal and the fitted t is a poor proposal.
     /// Needs `dim + 1` walkers in each half of the ensemble (`cuticle sample`'s default

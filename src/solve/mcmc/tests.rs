@@ -398,42 +398,14 @@ fn ensemble_mixture_gaussian10_moments() {
 /// heavy-tailed (x₁² with x₁ ~ N(1, 10)), that MCSE is ≈ 7 %, so no 5 % claim is made).
 #[test]
 fn ensemble_rosenbrock_moments() {
-    let moves = vec![
-        (Move::stretch(), 0.4),
-        (Move::differential_evolution(), 0.4),
-        (Move::snooker(), 0.2),
-    ];
-    let start = ball(&[1.0, 1.0], &[0.1, 0.1], 32, 6);
-    let mut s =
-        EnsembleSampler::new(Rosenbrock, config(moves).with_store_every(10), &start, 6).unwrap();
-    s.run_to(400_000).unwrap();
-    let d = s.chain().chain(1000, 1, false).unwrap();
-    let tau = autocorr_thinned(&s, 1000);
-    let truth = [(1.0, 10.0), (11.0, 240.1)];
-    for (k, &(mu, var)) in truth.iter().enumerate() {
-        let (m, mcse, sd, rel) = moments(&d, k);
-        let zm = (m - mu) / mcse;
-        let zv = (sd * sd - var) / (rel * sd * sd);
-        println!("x{}: mean {m:.3} ± {mcse:.3} (z {zm:+.2}), var {:.2} ± {:.2} (z {zv:+.2}), τ {:.0} steps", k + 1, sd * sd, rel * sd * sd, tau[k]);
-        assert!(
-            zm.abs() < 3.0,
-            "x{}: mean {m} vs {mu} ({zm:.2} MCSE)",
-            k + 1
-        );
-        assert!(
-            zv.abs() < 3.5,
-            "x{}: variance {} vs {var} ({zv:.2} MCSE)",
-            k + 1,
-            sd * sd
-        );
+    // The run and its bars live in `validate::rosenbrock` (what `cuticle validate mcmc` runs),
+    // so the test and the installed check cannot drift apart again.
+    let checks = super::validate::rosenbrock();
+    assert_eq!(checks.len(), 5, "{checks:?}");
+    for c in &checks {
+        println!("{}: {:.3} ({})", c.quantity, c.value, c.bar);
+        assert!(c.passed, "{}: {} fails {}", c.quantity, c.value, c.bar);
     }
-    let (_, _, sd0, _) = moments(&d, 0);
-    assert!((sd0 / 10f64.sqrt() - 1.0).abs() < 0.05);
-}
-
-/// τ in steps (the sampler scales stored rows by `store_every`).
-fn autocorr_thinned<D: LogDensity>(s: &EnsembleSampler<D>, discard: usize) -> Vec<f64> {
-    s.autocorr_time(discard).tau
 }
 
 /// Calibration run behind the Gaussian tests' claim (mean z² ≈ 1 at 20 000 steps); ~40 s.

@@ -264,7 +264,7 @@ fn gaussian10(name: &str, moves: Vec<(Move, f64)>, discard: usize, seed: u64) ->
     run().unwrap_or_else(|e| failed(target, name, &e))
 }
 
-fn rosenbrock() -> Vec<McmcCheck> {
+pub(super) fn rosenbrock() -> Vec<McmcCheck> {
     let t0 = std::time::Instant::now();
     let (target, name) = ("rosenbrock (emcee)", "ensemble stretch+DE+snooker");
     let run = || -> Result<Vec<McmcCheck>, McmcError> {
@@ -557,45 +557,46 @@ fn evidence() -> Vec<McmcCheck> {
 pub fn validate_mcmc() -> McmcValidation {
     let t0 = std::time::Instant::now();
     type Job = Box<dyn Fn() -> Vec<McmcCheck> + Send + Sync>;
-    let jobs: Vec<Job> = vec![
-        Box::new(rosenbrock),
-        Box::new(|| gaussian10("ensemble stretch", vec![(Move::stretch(), 1.0)], 400, 21)),
-        Box::new(|| {
-            gaussian10(
-                "ensemble DE",
-                vec![(Move::differential_evolution(), 1.0)],
-                200,
-                22,
-            )
-        }),
-        Box::new(|| {
-            gaussian10(
-                "ensemble stretch+DE+snooker",
-                vec![
-                    (Move::stretch(), 0.4),
-                    (Move::differential_evolution(), 0.4),
-                    (Move::snooker(), 0.2),
-                ],
-                200,
-                23,
-            )
-        }),
-        Box::new(|| {
-            gaussian10(
-                "ensemble Student-t",
-                vec![(Move::student_t(), 1.0)],
-                200,
-                24,
-            )
-        }),
-        Box::new(|| {
-            gaussian10(
-                "ensemble t+DE+snooker (sample default)",
-                MoveSet::t_de_snooker().entries().to_vec(),
-                200,
-                25,
-            )
-        }),
+    // The 10-D Gaussian checks: (sampler name, moves, stored rows discarded, seed).
+    type GaussianCheck = (&'static str, Vec<(Move, f64)>, usize, u64);
+    let gaussians: Vec<GaussianCheck> = vec![
+        ("ensemble stretch", vec![(Move::stretch(), 1.0)], 400, 21),
+        (
+            "ensemble DE",
+            vec![(Move::differential_evolution(), 1.0)],
+            200,
+            22,
+        ),
+        (
+            "ensemble stretch+DE+snooker",
+            vec![
+                (Move::stretch(), 0.4),
+                (Move::differential_evolution(), 0.4),
+                (Move::snooker(), 0.2),
+            ],
+            200,
+            23,
+        ),
+        (
+            "ensemble Student-t",
+            vec![(Move::student_t(), 1.0)],
+            200,
+            24,
+        ),
+        (
+            "ensemble t+DE+snooker (sample default)",
+            MoveSet::t_de_snooker().entries().to_vec(),
+            200,
+            25,
+        ),
+    ];
+    let mut jobs: Vec<Job> = vec![Box::new(rosenbrock)];
+    for (name, moves, discard, seed) in gaussians {
+        jobs.push(Box::new(move || {
+            gaussian10(name, moves.clone(), discard, seed)
+        }));
+    }
+    jobs.extend::<Vec<Job>>(vec![
         Box::new(|| tempered_bimodal(2, 31)),
         Box::new(|| tempered_bimodal(6, 32)),
         Box::new(plain_bimodal_warns),
@@ -605,7 +606,7 @@ pub fn validate_mcmc() -> McmcValidation {
         Box::new(|| ks(Move::student_t(), 43)),
         Box::new(snooker10),
         Box::new(evidence),
-    ];
+    ]);
     let results: Vec<Vec<McmcCheck>> = jobs.par_iter().map(|j| j()).collect();
     let checks: Vec<McmcCheck> = results.into_iter().flatten().collect();
     McmcValidation {
