@@ -2,20 +2,10 @@
 //! bad settings (named, before any sampling), and a run on a two-leaf copy of ANGERS (shared
 //! data, which CI has) that writes the per-leaf table and the summary.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
-fn cuticle(args: &[&str]) -> (i32, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_cuticle"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
-}
+use common::cuticle;
+use std::path::{Path, PathBuf};
 
 fn angers_dir() -> PathBuf {
     PathBuf::from(concat!(

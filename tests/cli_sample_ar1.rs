@@ -3,11 +3,13 @@
 //! with independent residuals, scales σ with `ar1` (wider intervals), and refuses an unknown
 //! name or `ar1` with `--tempering`, naming the field.
 
+mod common;
+
+use common::cuticle as run;
 use cuticle::registry::Registry;
 use cuticle_models::model::Geometry;
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
-use std::process::Command;
 
 /// One leaf's R and T at 400–2500 nm every 2 nm (N 1.5, Cab 35, Cw 0.011, Cm 0.0045) with
 /// AR(1) noise, ρ = 0.95 between neighbouring rows, sd 0.004, in the data-layer schema.
@@ -48,18 +50,6 @@ fn leaf_csv() -> String {
         }
     }
     s
-}
-
-fn run(args: &[&str]) -> (i32, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_cuticle"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
 }
 
 #[test]
