@@ -404,29 +404,36 @@ impl LambertianCuticle {
                     v
                 }
             };
-            let (rsi, rpi) = at(g.theta_i, &mut last_i);
+            let incident = at(g.theta_i, &mut last_i);
             // Mirror geometry views at the incidence angle: the same pair.
-            let (rsr, rpr) = if g.theta_r == g.theta_i {
-                (rsi, rpi)
+            let view = if g.theta_r == g.theta_i {
+                incident
             } else {
                 at(g.theta_r, &mut last_r)
             };
-
-            let kl = c * (T::cst(1.0) - (rsi + rpi) * 0.5);
-            let (ts, tp) = (T::cst(1.0) - rsr, T::cst(1.0) - rpr);
-            let (s, pp) = (kl * ts, kl * tp);
-            let pol = (s - pp) * 0.5;
-            channels(o, s, pp, -pol, T::cst(0.0), pol);
-            let den = ts + tp;
-            o[7] = if den.re() > 0.0 {
-                (ts - tp) / den
-            } else {
-                T::cst(0.0)
-            };
-            o[8] = kl;
+            diffuse_at(c, incident, view, o);
         }
         Ok(())
     }
+}
+
+/// `lambertian_cuticle`'s outputs at one geometry from c(λ) and the surface pairs
+/// (R_s, R_p) at θi (`incident`) and θr (`view`).
+#[inline(always)]
+fn diffuse_at<T: Real>(c: T, incident: (T, T), view: (T, T), o: &mut [T]) {
+    let ((rsi, rpi), (rsr, rpr)) = (incident, view);
+    let kl = c * (T::cst(1.0) - (rsi + rpi) * 0.5);
+    let (ts, tp) = (T::cst(1.0) - rsr, T::cst(1.0) - rpr);
+    let (s, pp) = (kl * ts, kl * tp);
+    let pol = (s - pp) * 0.5;
+    channels(o, s, pp, -pol, T::cst(0.0), pol);
+    let den = ts + tp;
+    o[7] = if den.re() > 0.0 {
+        (ts - tp) / den
+    } else {
+        T::cst(0.0)
+    };
+    o[8] = kl;
 }
 
 impl Model for LambertianCuticle {
@@ -613,23 +620,78 @@ impl SpecularMirror {
         out: &mut [T],
     ) -> Result<(), ModelError> {
         check_shapes(self.id(), p, SM_PARAMS.len(), geoms, out, SM_OUTPUTS.len())?;
-        let (sig, lc, n_w0, slope, d, n_sub, omega) = (p[0], p[1], p[2], p[3], p[4], p[5], p[6]);
+        let (n_w0, slope, d, n_sub) = (p[2], p[3], p[4], p[5]);
         for (g, o) in geoms.iter().zip(out.chunks_exact_mut(SM_OUTPUTS.len())) {
-            let th = T::cst(g.theta_i);
             let n_w = wax_index(n_w0, slope, g.wavelength_nm);
-            let (rs, rp) = surface_reflectance(n_w, d, n_sub, th, g.wavelength_nm);
-            let srel = roughness::sigma_rel(sig, lc, th, T::cst(g.wavelength_nm));
-            let x = srel * (4.0 * PI * g.theta_i.cos() / g.wavelength_nm);
-            let a = (-(x * x)).exp();
-            let k = a * PI / omega;
-            let (s, pp) = (rs * k, rp * k);
-            let pol = (s - pp) * 0.5;
-            channels(o, s, pp, -pol, T::cst(0.0), pol);
-            o[7] = a;
-            o[8] = srel;
+            let film = surface_reflectance(n_w, d, n_sub, T::cst(g.theta_i), g.wavelength_nm);
+            specular_at(p, g, film, o);
         }
         Ok(())
     }
+}
+
+/// `specular_mirror`'s outputs at one geometry from its parameters `p` and the surface pair
+/// (R_s, R_p) at θi.
+#[inline(always)]
+fn specular_at<T: Real>(p: &[T], g: &Geometry, (rs, rp): (T, T), o: &mut [T]) {
+    let (sig, lc, omega) = (p[0], p[1], p[6]);
+    let th = T::cst(g.theta_i);
+    let srel = roughness::sigma_rel(sig, lc, th, T::cst(g.wavelength_nm));
+    let x = srel * (4.0 * PI * g.theta_i.cos() / g.wavelength_nm);
+    let a = (-(x * x)).exp();
+    let k = a * PI / omega;
+    let (s, pp) = (rs * k, rp * k);
+    let pol = (s - pp) * 0.5;
+    channels(o, s, pp, -pol, T::cst(0.0), pol);
+    o[7] = a;
+    o[8] = srel;
+}
+
+/// Number of outputs of `specular_mirror` and of `lambertian_cuticle` (the fixed sizes of
+/// [`mirror_pair`]'s per-geometry blocks).
+pub const MIRROR_PAIR_OUTPUTS: (usize, usize) = (SM_OUTPUTS.len(), LC_OUTPUTS.len());
+
+/// `specular_mirror` (parameters `spec`) and `lambertian_cuticle` (`diff`) at the mirror
+/// geometries `geoms` (θr = θi), handing `sink` each geometry's index and the two parts'
+/// output blocks. The wax of the two parts must be one (`spec[2..6] == diff[1..5]`, value
+/// and derivative parts: n_w, n_w_slope, thickness_nm, n_sub): the surface pair at θi is then
+/// the same for both, and is computed once per geometry instead of once per part — the film
+/// is most of either part's cost. The same numbers as evaluating the two models.
+///
+/// # Errors
+/// [`ModelError::Shape`] for parameter vectors of the wrong length, a wax that differs, or a
+/// scalar without [`Real::lanes`] (whose equality cannot be checked).
+pub fn mirror_pair<T: Real>(
+    spec: &[T],
+    diff: &[T],
+    geoms: &[Geometry],
+    mut sink: impl FnMut(usize, &[T], &[T]),
+) -> Result<(), ModelError> {
+    let same = |a: &T, b: &T| match (a.lanes(), b.lanes()) {
+        (Some(x), Some(y)) => x.iter().zip(&y).all(|(u, v)| u.to_bits() == v.to_bits()),
+        _ => false,
+    };
+    if spec.len() != SM_PARAMS.len()
+        || diff.len() != LC_PARAMS.len()
+        || !spec[2..6].iter().zip(&diff[1..5]).all(|(a, b)| same(a, b))
+    {
+        return Err(ModelError::Shape(format!(
+            "mirror_pair: {} specular and {} diffuse parameters with one wax expected",
+            spec.len(),
+            diff.len()
+        )));
+    }
+    let (n_w0, slope, d, n_sub) = (spec[2], spec[3], spec[4], spec[5]);
+    let mut so = [T::cst(0.0); SM_OUTPUTS.len()];
+    let mut dout = [T::cst(0.0); LC_OUTPUTS.len()];
+    for (i, g) in geoms.iter().enumerate() {
+        let n_w = wax_index(n_w0, slope, g.wavelength_nm);
+        let film = surface_reflectance(n_w, d, n_sub, T::cst(g.theta_i), g.wavelength_nm);
+        specular_at(spec, g, film, &mut so);
+        diffuse_at(diff[0], film, film, &mut dout);
+        sink(i, &so, &dout);
+    }
+    Ok(())
 }
 
 impl Model for SpecularMirror {

@@ -554,22 +554,25 @@ impl FitProblem {
 
     /// Model parameter vector for group `g` at free vector `x`.
     fn model_params(&self, x: &[f64], g: usize) -> Vec<f64> {
-        let mut p: Vec<f64> = self
-            .sources
-            .iter()
-            .map(|s| match *s {
-                Source::Fixed(v) => v,
-                Source::Free(i) => x[i],
-                Source::PerBand(i) => x[i + g],
-                Source::Tied { .. } => f64::NAN,
-            })
-            .collect();
+        let mut p = Vec::with_capacity(self.sources.len());
+        self.model_params_into(x, g, &mut p);
+        p
+    }
+
+    /// [`FitProblem::model_params`] into `p` (cleared first; its allocation reused).
+    fn model_params_into(&self, x: &[f64], g: usize, p: &mut Vec<f64>) {
+        p.clear();
+        p.extend(self.sources.iter().map(|s| match *s {
+            Source::Fixed(v) => v,
+            Source::Free(i) => x[i],
+            Source::PerBand(i) => x[i + g],
+            Source::Tied { .. } => f64::NAN,
+        }));
         for (k, s) in self.sources.iter().enumerate() {
             if let Source::Tied { of, factor } = *s {
                 p[k] = factor * p[of];
             }
         }
-        p
     }
 
     fn check_len(&self, x: &[f64], out: usize, what: &str) -> Result<(), ModelError> {
@@ -619,9 +622,10 @@ impl FitProblem {
         mut f: impl FnMut(&Group, &[f64]),
     ) -> Result<(), ModelError> {
         let n_out = self.model.outputs().len();
+        let mut p = Vec::with_capacity(self.sources.len());
         with_scratch(&MODEL_OUT, |out| {
             for (gi, g) in self.groups.iter().enumerate() {
-                let p = self.model_params(x, gi);
+                self.model_params_into(x, gi, &mut p);
                 self.model.check_params(&p)?;
                 // Every model writes its whole output block (a registry conformance test), so
                 // the buffer is resized, not cleared, per proposal.
@@ -839,6 +843,73 @@ impl FitProblem {
                 _ => 0.0,
             }
         };
+        // Thread hand-off costs ~0.1 ms here (measured on the 2-core machine: the 6-band
+        // cross-check fit, 570 geometry passes per Jacobian, ran 15 % slower on two threads;
+        // the thesis fit, 3 996, 15 % faster). Below that the passes run here, in order, into
+        // reused buffers, writing residuals and Jacobian entries straight from the duals.
+        let work: usize =
+            self.groups.iter().map(|g| g.geoms.len()).sum::<usize>() * (1 + free_params.len());
+        if work < 2048 || rayon::current_num_threads() <= 1 {
+            let mut out: Vec<f64> = Vec::new();
+            let (mut pd, mut od): (Vec<Dual>, Vec<Dual>) = (Vec::new(), Vec::new());
+            let (mut pd4, mut od4): (Vec<Dual4>, Vec<Dual4>) = (Vec::new(), Vec::new());
+            let column = |k: usize, gi: usize| match self.sources[k] {
+                Source::PerBand(c) => c + gi,
+                Source::Free(c) => c,
+                _ => unreachable!("free_params holds free and per-band parameters only"),
+            };
+            for (gi, g) in self.groups.iter().enumerate() {
+                let p = &params[gi];
+                let n = g.geoms.len() * n_out;
+                if first_free.is_none() {
+                    out.resize(n, 0.0);
+                    self.model.eval(p, &g.geoms, &mut out)?;
+                    for &(i, at) in &g.obs {
+                        r[i] = (out[at] - self.value[i]) * self.inv_sigma[i];
+                    }
+                }
+                for ks in &chunks {
+                    if let &[k] = *ks {
+                        pd.clear();
+                        pd.extend(p.iter().enumerate().map(|(t, &v)| Dual::new(v, seed(t, k))));
+                        od.resize(n, Dual::default());
+                        self.model.eval_dual(&pd, &g.geoms, &mut od)?;
+                        if Some(k) == first_free {
+                            for &(i, at) in &g.obs {
+                                r[i] = (od[at].re - self.value[i]) * self.inv_sigma[i];
+                            }
+                        }
+                        let col = column(k, gi);
+                        for &(i, at) in &g.obs {
+                            add(i, col, od[at].eps * self.inv_sigma[i]);
+                        }
+                    } else {
+                        pd4.clear();
+                        pd4.extend(p.iter().enumerate().map(|(t, &v)| {
+                            let mut eps = [0.0; 4];
+                            for (e, &k) in eps.iter_mut().zip(*ks) {
+                                *e = seed(t, k);
+                            }
+                            Dual4::new(v, eps)
+                        }));
+                        od4.resize(n, Dual4::new(0.0, [0.0; 4]));
+                        self.model.eval_dual4(&pd4, &g.geoms, &mut od4)?;
+                        if ks.first().copied() == first_free {
+                            for &(i, at) in &g.obs {
+                                r[i] = (od4[at].re - self.value[i]) * self.inv_sigma[i];
+                            }
+                        }
+                        for (j, &k) in ks.iter().enumerate() {
+                            let col = column(k, gi);
+                            for &(i, at) in &g.obs {
+                                add(i, col, od4[at].eps[j] * self.inv_sigma[i]);
+                            }
+                        }
+                    }
+                }
+            }
+            return Ok(());
+        }
         // A pass's output: the derivative columns (column j of the chunk at [j·n .. (j+1)·n])
         // and, for the first chunk, the values.
         let run = |&(gi, c): &(usize, Option<usize>)| -> Result<PassOutput, ModelError> {
@@ -895,17 +966,7 @@ impl FitProblem {
                 }
             }
         };
-        let work: usize =
-            self.groups.iter().map(|g| g.geoms.len()).sum::<usize>() * (1 + free_params.len());
-        let results: Vec<Result<PassOutput, ModelError>> =
-            // Thread hand-off costs ~0.1 ms here (measured on the 2-core machine: the
-            // 6-band cross-check fit, 570 geometry passes per Jacobian, ran 15 % slower on two
-            // threads; the thesis fit, 3 996, 15 % faster).
-            if work >= 2048 && rayon::current_num_threads() > 1 {
-                tasks.par_iter().map(run).collect()
-            } else {
-                tasks.iter().map(run).collect()
-            };
+        let results: Vec<Result<PassOutput, ModelError>> = tasks.par_iter().map(run).collect();
         for (&(gi, c), res) in tasks.iter().zip(results) {
             let (vals, values) = res?;
             let g = &self.groups[gi];

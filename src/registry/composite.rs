@@ -85,7 +85,7 @@ pub enum GeometryMode {
 }
 
 /// Where a component parameter takes its value from.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 enum Source {
     Param(usize),
     Fixed(f64),
@@ -108,6 +108,10 @@ pub struct Composite {
     outputs: &'static [OutputSpec],
     caps: Capabilities,
     parts: Vec<Part>,
+    /// `specular_mirror` + `lambertian_cuticle` in mirror geometry with one wax (the thesis
+    /// `leaf_mirror`): evaluated by the fused kernel [`cuticle_models::leaf::mirror_pair`],
+    /// which computes the film once per geometry for both parts.
+    mirror_pair: bool,
 }
 
 fn leak_str(s: String) -> &'static str {
@@ -359,6 +363,7 @@ impl Composite {
             inputs: Box::leak(inputs.into_boxed_slice()),
             outputs: Box::leak(outputs.into_boxed_slice()),
             caps,
+            mirror_pair: is_mirror_pair(decl.geometry, &parts),
             parts,
         })
     }
@@ -397,40 +402,135 @@ impl Composite {
                 geoms.len()
             )));
         }
-        let g = self.map_geoms(geoms);
         out.iter_mut().for_each(|o| *o = T::cst(0.0));
-        for part in &self.parts {
-            let cp: Vec<T> = part
-                .sources
-                .iter()
-                .map(|s| match *s {
-                    Source::Param(i) => p[i],
-                    Source::Fixed(v) => T::cst(v),
+        if self.mirror_pair {
+            let (spec, diff) = (&self.parts[0], &self.parts[1]);
+            return with_part_params(&spec.sources, p, |sp| {
+                with_part_params(&diff.sources, p, |dp| {
+                    // Same sums in the same order as below: 0 + specular + diffuse.
+                    cuticle_models::leaf::mirror_pair(sp, dp, geoms, |i, so, dout| {
+                        let row = &mut out[i * n_out..(i + 1) * n_out];
+                        for (part, block) in [(spec, so), (diff, dout)] {
+                            for (&v, o) in block.iter().zip(&part.out_map) {
+                                if let Some(o) = *o {
+                                    row[o] += v;
+                                }
+                            }
+                        }
+                    })
                 })
-                .collect();
-            let m = part.model.outputs().len();
-            let mut buf = vec![T::cst(0.0); g.len() * m];
-            if cp.iter().all(|v| v.eps() == 0.0) {
-                // A part that does not depend on this pass's parameter (the specular part in
-                // a k_L pass, the diffuse part in a σs pass): plain f64, derivative 0.
-                T::eval_const(part.model.as_ref(), &cp, &g, &mut buf)?;
-            } else {
-                T::eval_model(part.model.as_ref(), &cp, &g, &mut buf)?;
-            }
-            for (row, chunk) in buf.chunks_exact(m).enumerate() {
-                for (k, &v) in chunk.iter().enumerate() {
-                    if let Some(o) = part.out_map[k] {
-                        out[row * n_out + o] += v;
-                    }
-                }
-            }
+            });
         }
-        Ok(())
+        // Per-thread buffers (the mapped geometries, each part's output block): a fit calls
+        // this once per band and pass, so allocating them per call cost more than the sums.
+        with_geoms(self.mode, geoms, |g| {
+            T::with_buf(|buf| {
+                for part in &self.parts {
+                    with_part_params(&part.sources, p, |cp| {
+                        let m = part.model.outputs().len();
+                        // Every model writes its whole output block (a registry conformance
+                        // test), so the buffer is resized, not cleared.
+                        buf.resize(g.len() * m, T::cst(0.0));
+                        let buf = &mut buf[..g.len() * m];
+                        if cp.iter().all(|v| v.eps() == 0.0) {
+                            // A part that does not depend on this pass's parameter (the
+                            // specular part in a k_L pass, the diffuse part in a σs pass):
+                            // plain f64, derivative 0.
+                            T::eval_const(part.model.as_ref(), cp, g, buf)?;
+                        } else {
+                            T::eval_model(part.model.as_ref(), cp, g, buf)?;
+                        }
+                        for (row, chunk) in out.chunks_exact_mut(n_out).zip(buf.chunks_exact(m)) {
+                            for (&v, o) in chunk.iter().zip(&part.out_map) {
+                                if let Some(o) = *o {
+                                    row[o] += v;
+                                }
+                            }
+                        }
+                        Ok(())
+                    })?;
+                }
+                Ok(())
+            })
+        })
+    }
+}
+
+/// True for the parts of the thesis `leaf_mirror`: `specular_mirror` then
+/// `lambertian_cuticle`, mirror geometry, and the same source for each wax parameter
+/// (n_w, n_w_slope, thickness_nm, n_sub) of both, so [`cuticle_models::leaf::mirror_pair`]
+/// applies.
+fn is_mirror_pair(mode: GeometryMode, parts: &[Part]) -> bool {
+    let (sm, lc) = cuticle_models::leaf::MIRROR_PAIR_OUTPUTS;
+    matches!(parts, [a, b]
+        if mode == GeometryMode::Mirror
+            && a.model.id() == "specular_mirror"
+            && b.model.id() == "lambertian_cuticle"
+            && a.model.outputs().len() == sm
+            && b.model.outputs().len() == lc
+            && a.sources.len() == 7
+            && b.sources.len() == 5
+            && a.sources[2..6] == b.sources[1..5])
+}
+
+/// Parameters a part holds on the stack (more go to the heap).
+const STACK_PARAMS: usize = 16;
+
+/// `f` on a part's parameter vector, from the composite's `p` and the part's sources (on the
+/// stack for up to [`STACK_PARAMS`] parameters).
+fn with_part_params<T: Real, R>(sources: &[Source], p: &[T], f: impl FnOnce(&[T]) -> R) -> R {
+    let value = |s: &Source| match *s {
+        Source::Param(i) => p[i],
+        Source::Fixed(v) => T::cst(v),
+    };
+    if sources.len() <= STACK_PARAMS {
+        let mut a = [T::cst(0.0); STACK_PARAMS];
+        for (d, s) in a.iter_mut().zip(sources) {
+            *d = value(s);
+        }
+        f(&a[..sources.len()])
+    } else {
+        let v: Vec<T> = sources.iter().map(value).collect();
+        f(&v)
+    }
+}
+
+thread_local! {
+    static GEOMS: std::cell::RefCell<Vec<Geometry>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// `f` on the geometries the components see: the caller's (direct mode) or their mirror
+/// mapping, built in a per-thread buffer (a fresh one when a nested composite holds it).
+fn with_geoms<R>(mode: GeometryMode, geoms: &[Geometry], f: impl FnOnce(&[Geometry]) -> R) -> R {
+    let map = |v: &mut Vec<Geometry>| {
+        v.clear();
+        v.extend(geoms.iter().map(|g| Geometry {
+            theta_r: g.theta_i,
+            phi: std::f64::consts::PI,
+            ..*g
+        }));
+    };
+    match mode {
+        GeometryMode::Direct => f(geoms),
+        GeometryMode::Mirror => GEOMS.with(|c| match c.try_borrow_mut() {
+            Ok(mut v) => {
+                map(&mut v);
+                f(&v)
+            }
+            Err(_) => {
+                let mut v = Vec::new();
+                map(&mut v);
+                f(&v)
+            }
+        }),
     }
 }
 
 /// Scalars a `dyn Model` can be evaluated in.
 trait EvalScalar: Real {
+    /// `f` on this thread's part-output buffer for this scalar (a fresh one when a nested
+    /// composite holds it).
+    fn with_buf<R>(f: impl FnOnce(&mut Vec<Self>) -> R) -> R;
     fn eval_model(
         m: &dyn Model,
         p: &[Self],
@@ -448,7 +548,23 @@ trait EvalScalar: Real {
         eval_as_constants(m, p, g, out)
     }
 }
+/// [`EvalScalar::with_buf`] from a per-thread `RefCell<Vec<T>>`.
+macro_rules! scratch_buf {
+    ($t:ty) => {
+        fn with_buf<R>(f: impl FnOnce(&mut Vec<$t>) -> R) -> R {
+            thread_local! {
+                static BUF: std::cell::RefCell<Vec<$t>> = const { std::cell::RefCell::new(Vec::new()) };
+            }
+            BUF.with(|c| match c.try_borrow_mut() {
+                Ok(mut v) => f(&mut v),
+                Err(_) => f(&mut Vec::new()),
+            })
+        }
+    };
+}
+
 impl EvalScalar for f64 {
+    scratch_buf!(f64);
     fn eval_model(
         m: &dyn Model,
         p: &[f64],
@@ -467,6 +583,7 @@ impl EvalScalar for f64 {
     }
 }
 impl EvalScalar for Dual {
+    scratch_buf!(Dual);
     fn eval_model(
         m: &dyn Model,
         p: &[Dual],
@@ -478,6 +595,7 @@ impl EvalScalar for Dual {
 }
 
 impl EvalScalar for Dual4 {
+    scratch_buf!(Dual4);
     fn eval_model(
         m: &dyn Model,
         p: &[Dual4],
@@ -510,15 +628,7 @@ impl Model for Composite {
     fn check_params(&self, p: &[f64]) -> Result<(), ModelError> {
         check_ranges(self.id, self.params, p)?;
         for part in &self.parts {
-            let cp: Vec<f64> = part
-                .sources
-                .iter()
-                .map(|s| match *s {
-                    Source::Param(i) => p[i],
-                    Source::Fixed(v) => v,
-                })
-                .collect();
-            part.model.check_params(&cp)?;
+            with_part_params(&part.sources, p, |cp| part.model.check_params(cp))?;
         }
         Ok(())
     }
@@ -567,4 +677,151 @@ fn prefixed_names(p: &[(String, usize, usize)]) -> String {
         .map(|(n, _, _)| n.as_str())
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::registry::{Registry, BUILTIN_COMPOSITES};
+
+    /// The built-in declaration `id` built twice: as registered, and with the fused
+    /// mirror-pair kernel switched off (the part-by-part sum).
+    fn built_twice(id: &str) -> (Composite, Composite) {
+        let reg = Registry::builtin().unwrap();
+        let file: CompositeFile = toml::from_str(BUILTIN_COMPOSITES).unwrap();
+        let decl = file.composite.iter().find(|d| d.id == id).unwrap();
+        let fused = Composite::build(decl, &reg.map).unwrap();
+        let mut plain = Composite::build(decl, &reg.map).unwrap();
+        plain.mirror_pair = false;
+        (fused, plain)
+    }
+
+    fn same_value(a: f64, b: f64) -> bool {
+        a.to_bits() == b.to_bits()
+    }
+
+    #[test]
+    fn composite_mirror_pair_kernel_gives_the_parts_sum_bit_for_bit() {
+        let (fused, plain) = built_twice("leaf_mirror");
+        assert!(fused.mirror_pair, "leaf_mirror must take the fused kernel");
+        let names: Vec<&str> = fused.params().iter().map(|s| s.name).collect();
+        let at = |n: &str| names.iter().position(|&x| x == n).unwrap();
+        let geoms: Vec<Geometry> = (0..23)
+            .map(|k| Geometry::from_deg(2.0 + 3.5 * k as f64, 0.0, 0.0, 450.0 + 17.0 * k as f64))
+            .collect();
+        let n = geoms.len() * fused.outputs().len();
+        // Bare wax, a film, a dispersive film; a smooth and a rough surface.
+        for (d, slope, sigma) in [
+            (0.0, 0.0, 80.0),
+            (403.0, -1.25e-4, 71.67),
+            (2500.0, 2e-4, 3.0),
+        ] {
+            let mut p: Vec<f64> = fused.params().iter().map(|s| s.default).collect();
+            p[at("thickness_nm")] = d;
+            p[at("n_w_slope")] = slope;
+            p[at("sigma_nm")] = sigma;
+            p[at("k_l")] = 0.31;
+            let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+            fused.eval(&p, &geoms, &mut a).unwrap();
+            plain.eval(&p, &geoms, &mut b).unwrap();
+            assert!(
+                a.iter().zip(&b).all(|(x, y)| same_value(*x, *y)),
+                "f64, d = {d}"
+            );
+            // One direction per parameter: the parts a pass does not reach run in f64 in
+            // the plain sum and in dual arithmetic in the kernel; values agree to the bit,
+            // derivatives exactly.
+            for (k, name) in names.iter().enumerate() {
+                let pd: Vec<Dual> = p
+                    .iter()
+                    .enumerate()
+                    .map(|(t, &v)| Dual::new(v, if t == k { 1.0 } else { 0.0 }))
+                    .collect();
+                let (mut a, mut b) = (vec![Dual::default(); n], vec![Dual::default(); n]);
+                fused.eval_dual(&pd, &geoms, &mut a).unwrap();
+                plain.eval_dual(&pd, &geoms, &mut b).unwrap();
+                for (x, y) in a.iter().zip(&b) {
+                    assert!(
+                        same_value(x.re, y.re) && x.eps == y.eps,
+                        "{name}: {x:?} vs {y:?}"
+                    );
+                }
+            }
+            // Four directions: the LM's pass for σs, n_w, d, c(λ), and the other four.
+            for dirs in [
+                ["sigma_nm", "n_w", "thickness_nm", "k_l"],
+                ["lc_nm", "n_w_slope", "n_sub", "omega_sr"],
+            ] {
+                let pd: Vec<Dual4> = (0..p.len())
+                    .map(|t| {
+                        let mut e = [0.0; 4];
+                        for (j, dn) in dirs.iter().enumerate() {
+                            if names[t] == *dn {
+                                e[j] = 1.0;
+                            }
+                        }
+                        Dual4::new(p[t], e)
+                    })
+                    .collect();
+                let z = Dual4::new(0.0, [0.0; 4]);
+                let (mut a, mut b) = (vec![z; n], vec![z; n]);
+                fused.eval_dual4(&pd, &geoms, &mut a).unwrap();
+                plain.eval_dual4(&pd, &geoms, &mut b).unwrap();
+                for (x, y) in a.iter().zip(&b) {
+                    assert!(
+                        same_value(x.re, y.re) && x.eps == y.eps,
+                        "{dirs:?}: {x:?} vs {y:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn composite_mirror_pair_kernel_only_where_the_wax_is_one() {
+        let reg = Registry::builtin().unwrap();
+        let builtin: CompositeFile = toml::from_str(BUILTIN_COMPOSITES).unwrap();
+        for decl in &builtin.composite {
+            let fused = Composite::build(decl, &reg.map).unwrap().mirror_pair;
+            // leaf_mirror_lambert: the diffuse light meets no interface (its n_w is 1).
+            assert_eq!(fused, decl.id == "leaf_mirror", "{}", decl.id);
+        }
+        // The leaf_mirror parts with the film thickness of the diffuse part held apart.
+        let text = r#"
+[[composite]]
+id = "two_waxes"
+summary = "specular film, bare diffuse"
+geometry = "mirror"
+outputs = ["brf_s", "brf_p"]
+components = [
+  { model = "specular_mirror", prefix = "spec_" },
+  { model = "lambertian_cuticle", prefix = "diff_" },
+]
+[composite.share]
+n_w = ["spec_n_w", "diff_n_w"]
+n_w_slope = ["spec_n_w_slope", "diff_n_w_slope"]
+n_sub = ["spec_n_sub", "diff_n_sub"]
+[composite.fixed]
+diff_thickness_nm = 0.0
+"#;
+        let file: CompositeFile = toml::from_str(text).unwrap();
+        let c = Composite::build(&file.composite[0], &reg.map).unwrap();
+        assert!(!c.mirror_pair);
+        // Still evaluates (part by part) with different surfaces for the two parts.
+        let p: Vec<f64> = c
+            .params()
+            .iter()
+            .map(|s| {
+                if s.name == "spec_thickness_nm" {
+                    400.0
+                } else {
+                    s.default
+                }
+            })
+            .collect();
+        let g = [Geometry::from_deg(30.0, 0.0, 0.0, 550.0)];
+        let mut out = vec![0.0; c.outputs().len()];
+        c.eval(&p, &g, &mut out).unwrap();
+        assert!(out.iter().all(|v| v.is_finite() && *v > 0.0));
+    }
 }
