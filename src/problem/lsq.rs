@@ -32,6 +32,24 @@ impl LeastSquaresProblem for FitProblem {
         check_finite("residual", r)?;
         check_finite("jacobian", jac)
     }
+    fn jacobian_col_major(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        jac: &mut [f64],
+    ) -> Result<(), EvalError> {
+        self.residuals_jacobian_col_major(x, r, jac)?;
+        check_finite("residual", r)?;
+        let (m, n) = (r.len(), self.n_free());
+        match crate::solve::lm::first_non_finite_col_major(jac, m, n) {
+            Some(index) => Err(EvalError::NonFinite {
+                what: "jacobian",
+                index,
+                value: jac[(index % n) * m + index / n],
+            }),
+            None => Ok(()),
+        }
+    }
     fn param_name(&self, i: usize) -> String {
         self.names()[i].clone()
     }

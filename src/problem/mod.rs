@@ -718,6 +718,30 @@ impl FitProblem {
         self.residuals_jacobian_into(x, r, |i, col, v| jac[i * nf + col] += v)
     }
 
+    /// [`FitProblem::residuals_jacobian`] with the Jacobian column-major (`jac[col · m + i]`,
+    /// m = number of residuals): the solver's layout, written directly.
+    ///
+    /// # Errors
+    /// As [`FitProblem::residuals_jacobian`].
+    pub fn residuals_jacobian_col_major(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        jac: &mut [f64],
+    ) -> Result<(), ModelError> {
+        self.check_len(x, r.len(), "residuals_jacobian_col_major")?;
+        let (m, nf) = (self.obs.len(), self.n_free());
+        if jac.len() != m * nf {
+            return Err(ModelError::Shape(format!(
+                "residuals_jacobian_col_major: Jacobian buffer {} (need {})",
+                jac.len(),
+                m * nf
+            )));
+        }
+        jac.iter_mut().for_each(|v| *v = 0.0);
+        self.residuals_jacobian_into(x, r, |i, col, v| jac[col * m + i] += v)
+    }
+
     /// The Jacobian's sparsity pattern over the free columns (compressed rows, ascending): a
     /// row depends on the free parameters and, for per-band parameters, on its own band's
     /// column only.

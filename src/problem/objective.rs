@@ -855,6 +855,24 @@ impl LeastSquaresProblem for Objective {
         }
         check_finite("residual", r)
     }
+    fn jacobian_col_major(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        jac: &mut [f64],
+    ) -> Result<(), EvalError> {
+        let n = self.dim();
+        if self.problem.n_free() == n
+            && self.loss == Loss::Linear
+            && self.prior_rows.is_empty()
+            && x.len() == n
+            && r.len() == self.n_residuals()
+        {
+            // Plain least squares: the problem's residuals and Jacobian, written in place.
+            return LeastSquaresProblem::jacobian_col_major(&self.problem, x, r, jac);
+        }
+        crate::solve::lm::jacobian_transposed(self, x, r, jac)
+    }
     fn jacobian(&self, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> Result<(), EvalError> {
         let m = self.n_observations();
         let n = self.dim();

@@ -68,7 +68,10 @@ mod tests;
 pub use multistart::{
     multi_start, DistinctMinimum, MultiStartReport, MultiStartSettings, StartRun,
 };
-pub use problem::{first_non_finite, Bounds, EvalError, JacobianPattern, LeastSquaresProblem};
+pub use problem::{
+    first_non_finite, first_non_finite_col_major, jacobian_transposed, Bounds, EvalError,
+    JacobianPattern, LeastSquaresProblem,
+};
 pub use report::{
     BoundState, ConvergenceCriterion, DirectionTerm, LmReport, MissingStderr, ParamEstimate,
     Termination, UnidentifiableDirection,

@@ -58,6 +58,19 @@ pub trait LeastSquaresProblem: Sync {
     /// `m × n` (`jac[i * n + j]`).
     fn jacobian(&self, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> Result<(), EvalError>;
 
+    /// [`LeastSquaresProblem::jacobian`] with the Jacobian column-major (`jac[j * m + i]`),
+    /// the layout the solver factors. Problems that can write it directly override this; the
+    /// default writes row-major into a temporary and transposes ([`jacobian_transposed`]).
+    /// A non-finite entry is reported with its row-major index, as by `jacobian`.
+    fn jacobian_col_major(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        jac: &mut [f64],
+    ) -> Result<(), EvalError> {
+        jacobian_transposed(self, x, r, jac)
+    }
+
     /// Name of parameter `i`, used in reports (unidentifiable directions, tables).
     /// The default is `x0`, `x1`, ….
     fn param_name(&self, i: usize) -> String {
@@ -174,14 +187,54 @@ impl Bounds {
     }
 }
 
+/// [`LeastSquaresProblem::jacobian_col_major`] through the row-major
+/// [`LeastSquaresProblem::jacobian`] and a transpose (the trait's default).
+///
+/// # Errors
+/// As [`LeastSquaresProblem::jacobian`]; a `jac` whose length is not m·n.
+pub fn jacobian_transposed<P: LeastSquaresProblem + ?Sized>(
+    p: &P,
+    x: &[f64],
+    r: &mut [f64],
+    jac: &mut [f64],
+) -> Result<(), EvalError> {
+    let (m, n) = (r.len(), p.n_params());
+    if jac.len() != m * n {
+        return Err(EvalError::Shape(format!(
+            "jacobian_col_major: buffer {} for {m} × {n}",
+            jac.len()
+        )));
+    }
+    let mut rows = vec![0.0; m * n];
+    p.jacobian(x, r, &mut rows)?;
+    for (i, row) in rows.chunks_exact(n.max(1)).enumerate().take(m) {
+        for (j, &v) in row.iter().enumerate() {
+            jac[j * m + i] = v;
+        }
+    }
+    Ok(())
+}
+
+/// The row-major index `i·n + j` of the first non-finite entry, in row-major order, of the
+/// column-major `m × n` matrix `jac` (`jac[j·m + i]`), if any.
+pub fn first_non_finite_col_major(jac: &[f64], m: usize, n: usize) -> Option<usize> {
+    first_non_finite(jac)?;
+    (0..m)
+        .flat_map(|i| (0..n).map(move |j| (i, j)))
+        .find(|&(i, j)| !jac[j * m + i].is_finite())
+        .map(|(i, j)| i * n + j)
+}
+
 /// Index of the first non-finite entry of `v`, if any. The common all-finite case is one
 /// branch-free (vectorised) pass; the position is searched only when something is wrong.
 pub fn first_non_finite(v: &[f64]) -> Option<usize> {
-    // 0·x is 0 for finite x and NaN for ±∞ or NaN.
-    let all = v.chunks(8).fold(0.0f64, |acc, c| {
-        acc + c.iter().map(|x| 0.0 * x).sum::<f64>()
-    });
-    if all == 0.0 {
+    // A value is ±∞ or NaN exactly when its exponent bits are all set; an integer OR over
+    // the flags vectorises (a floating-point sum would not: it may not be reordered).
+    const EXP: u64 = 0x7ff0_0000_0000_0000;
+    let any = v
+        .iter()
+        .fold(0u64, |acc, x| acc | u64::from(x.to_bits() & EXP == EXP));
+    if any == 0 {
         None
     } else {
         v.iter().position(|x| !x.is_finite())

@@ -35,7 +35,10 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::jac::{Jac, SparseRows};
-use super::problem::{first_non_finite, Bounds, EvalError, JacobianPattern, LeastSquaresProblem};
+use super::problem::{
+    first_non_finite, first_non_finite_col_major, Bounds, EvalError, JacobianPattern,
+    LeastSquaresProblem,
+};
 use super::report::{analyse, BoundState, ConvergenceCriterion, FinalState, LmReport, Termination};
 use super::settings::LmSettings;
 use super::subproblem::{
@@ -306,6 +309,33 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
         let Jac::Dense(jac) = jac else {
             unreachable!("a dense evaluator fills dense Jacobians (new_jac)")
         };
+        if self.free.len() == self.n_full {
+            // Every parameter varies: the problem writes the column-major matrix the
+            // iteration factors, in place (no row-major buffer, no transpose).
+            let res = self.problem.jacobian_col_major(
+                &self.x_full,
+                &mut self.r_scratch,
+                jac.as_mut_slice(),
+            );
+            if let Err(e) = res {
+                return self.fail(e);
+            }
+            if let Some(e) = non_finite_residual(&self.r_scratch) {
+                return self.fail(e);
+            }
+            if let Some(index) = first_non_finite_col_major(jac.as_slice(), self.m, self.n_full) {
+                let value = jac[(index / self.n_full, index % self.n_full)];
+                return self.fail(EvalError::NonFinite {
+                    what: "jacobian",
+                    index,
+                    value,
+                });
+            }
+            if let Some(r) = r {
+                r.as_mut_slice().copy_from_slice(&self.r_scratch);
+            }
+            return true;
+        }
         let res = self
             .problem
             .jacobian(&self.x_full, &mut self.r_scratch, &mut self.jac_buf);

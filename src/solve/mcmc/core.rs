@@ -152,7 +152,9 @@ where
             let mut rng = walker_key.stream(&[i as u64]);
             let x = &pos[i * d..(i + 1) * d];
             let f = mv.propose(x, pos, comp, fit, &mut rng, q);
-            let ln_u = rng.uniform().ln();
+            // Drawn for every walker (the stream stays the same), its logarithm taken only
+            // when the decision needs it: ln u < 0 ≤ a accepts without it (u ∈ (0, 1)).
+            let u = rng.uniform();
             if f == f64::NEG_INFINITY {
                 return WalkerResult::default();
             }
@@ -165,8 +167,9 @@ where
             }
             let tn = tempered(lpn, lln, beta);
             let to = tempered(lp[i], ll[i], beta);
+            let a = f + tn - to;
             WalkerResult {
-                accept: ln_u < f + tn - to,
+                accept: a >= 0.0 || u.ln() < a,
                 bad: false,
                 lp: lpn,
                 ll: lln,
