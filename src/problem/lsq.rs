@@ -40,15 +40,13 @@ impl LeastSquaresProblem for FitProblem {
     ) -> Result<(), EvalError> {
         self.residuals_jacobian_col_major(x, r, jac)?;
         check_finite("residual", r)?;
-        let (m, n) = (r.len(), self.n_free());
-        match crate::solve::lm::first_non_finite_col_major(jac, m, n) {
-            Some(index) => Err(EvalError::NonFinite {
-                what: "jacobian",
-                index,
-                value: jac[(index % n) * m + index / n],
-            }),
+        match crate::solve::lm::non_finite_jacobian_col_major(jac, r.len(), self.n_free()) {
+            Some(e) => Err(e),
             None => Ok(()),
         }
+    }
+    fn writes_col_major(&self) -> bool {
+        true
     }
     fn param_name(&self, i: usize) -> String {
         self.names()[i].clone()

@@ -41,7 +41,16 @@ use std::sync::Arc;
 
 /// One evaluation pass of [`FitProblem::residuals_jacobian`]: derivative parts (or values of
 /// a value pass), and the values of a dual pass that also supplies the residuals (else empty).
-type PassOutput = (Vec<f64>, Vec<f64>);
+/// One model pass's inputs and outputs in its scalar (reused across the passes of a
+/// Jacobian on one thread).
+#[derive(Default)]
+struct PassBuffers {
+    out: Vec<f64>,
+    pd: Vec<Dual>,
+    od: Vec<Dual>,
+    pd4: Vec<Dual4>,
+    od4: Vec<Dual4>,
+}
 
 /// A per-thread scratch buffer (see [`with_scratch`]).
 pub(crate) type ScratchCell = std::cell::RefCell<Vec<f64>>;
@@ -56,9 +65,9 @@ thread_local! {
 /// one when the buffer is already in use further up this thread's stack. Hot per-proposal
 /// paths use it because a fresh full-spectrum block (> 128 KiB) is an mmap with page faults
 /// on every call.
-pub(crate) fn with_scratch<R>(
-    cell: &'static std::thread::LocalKey<ScratchCell>,
-    f: impl FnOnce(&mut Vec<f64>) -> R,
+pub(crate) fn with_scratch<T: 'static, R>(
+    cell: &'static std::thread::LocalKey<std::cell::RefCell<Vec<T>>>,
+    f: impl FnOnce(&mut Vec<T>) -> R,
 ) -> R {
     cell.with(|c| match c.try_borrow_mut() {
         Ok(mut v) => f(&mut v),
@@ -705,17 +714,7 @@ impl FitProblem {
         r: &mut [f64],
         jac: &mut [f64],
     ) -> Result<(), ModelError> {
-        self.check_len(x, r.len(), "residuals_jacobian")?;
-        let nf = self.n_free();
-        if jac.len() != self.obs.len() * nf {
-            return Err(ModelError::Shape(format!(
-                "residuals_jacobian: Jacobian buffer {} (need {})",
-                jac.len(),
-                self.obs.len() * nf
-            )));
-        }
-        jac.iter_mut().for_each(|v| *v = 0.0);
-        self.residuals_jacobian_into(x, r, |i, col, v| jac[i * nf + col] += v)
+        self.residuals_jacobian_strided(x, r, jac, (self.n_free(), 1), "residuals_jacobian")
     }
 
     /// [`FitProblem::residuals_jacobian`] with the Jacobian column-major (`jac[col · m + i]`,
@@ -729,17 +728,31 @@ impl FitProblem {
         r: &mut [f64],
         jac: &mut [f64],
     ) -> Result<(), ModelError> {
-        self.check_len(x, r.len(), "residuals_jacobian_col_major")?;
-        let (m, nf) = (self.obs.len(), self.n_free());
-        if jac.len() != m * nf {
+        let m = self.obs.len();
+        self.residuals_jacobian_strided(x, r, jac, (1, m), "residuals_jacobian_col_major")
+    }
+
+    /// The dense Jacobian with entry (row i, free column c) at `i·stride.0 + c·stride.1`.
+    fn residuals_jacobian_strided(
+        &self,
+        x: &[f64],
+        r: &mut [f64],
+        jac: &mut [f64],
+        (row_stride, col_stride): (usize, usize),
+        what: &str,
+    ) -> Result<(), ModelError> {
+        self.check_len(x, r.len(), what)?;
+        let need = self.obs.len() * self.n_free();
+        if jac.len() != need {
             return Err(ModelError::Shape(format!(
-                "residuals_jacobian_col_major: Jacobian buffer {} (need {})",
-                jac.len(),
-                m * nf
+                "{what}: Jacobian buffer {} (need {need})",
+                jac.len()
             )));
         }
         jac.iter_mut().for_each(|v| *v = 0.0);
-        self.residuals_jacobian_into(x, r, |i, col, v| jac[col * m + i] += v)
+        self.residuals_jacobian_into(x, r, |i, col, v| {
+            jac[i * row_stride + col * col_stride] += v
+        })
     }
 
     /// The Jacobian's sparsity pattern over the free columns (compressed rows, ascending): a
@@ -867,150 +880,100 @@ impl FitProblem {
                 _ => 0.0,
             }
         };
-        // Thread hand-off costs ~0.1 ms here (measured on the 2-core machine: the 6-band
-        // cross-check fit, 570 geometry passes per Jacobian, ran 15 % slower on two threads;
-        // the thesis fit, 3 996, 15 % faster). Below that the passes run here, in order, into
-        // reused buffers, writing residuals and Jacobian entries straight from the duals.
-        let work: usize =
-            self.groups.iter().map(|g| g.geoms.len()).sum::<usize>() * (1 + free_params.len());
-        if work < 2048 || rayon::current_num_threads() <= 1 {
-            let mut out: Vec<f64> = Vec::new();
-            let (mut pd, mut od): (Vec<Dual>, Vec<Dual>) = (Vec::new(), Vec::new());
-            let (mut pd4, mut od4): (Vec<Dual4>, Vec<Dual4>) = (Vec::new(), Vec::new());
-            let column = |k: usize, gi: usize| match self.sources[k] {
-                Source::PerBand(c) => c + gi,
-                Source::Free(c) => c,
-                _ => unreachable!("free_params holds free and per-band parameters only"),
-            };
-            for (gi, g) in self.groups.iter().enumerate() {
-                let p = &params[gi];
-                let n = g.geoms.len() * n_out;
-                if first_free.is_none() {
-                    out.resize(n, 0.0);
-                    self.model.eval(p, &g.geoms, &mut out)?;
-                    for &(i, at) in &g.obs {
-                        r[i] = (out[at] - self.value[i]) * self.inv_sigma[i];
-                    }
-                }
-                for ks in &chunks {
-                    if let &[k] = *ks {
-                        pd.clear();
-                        pd.extend(p.iter().enumerate().map(|(t, &v)| Dual::new(v, seed(t, k))));
-                        od.resize(n, Dual::default());
-                        self.model.eval_dual(&pd, &g.geoms, &mut od)?;
-                        if Some(k) == first_free {
-                            for &(i, at) in &g.obs {
-                                r[i] = (od[at].re - self.value[i]) * self.inv_sigma[i];
-                            }
-                        }
-                        let col = column(k, gi);
-                        for &(i, at) in &g.obs {
-                            add(i, col, od[at].eps * self.inv_sigma[i]);
-                        }
-                    } else {
-                        pd4.clear();
-                        pd4.extend(p.iter().enumerate().map(|(t, &v)| {
-                            let mut eps = [0.0; 4];
-                            for (e, &k) in eps.iter_mut().zip(*ks) {
-                                *e = seed(t, k);
-                            }
-                            Dual4::new(v, eps)
-                        }));
-                        od4.resize(n, Dual4::new(0.0, [0.0; 4]));
-                        self.model.eval_dual4(&pd4, &g.geoms, &mut od4)?;
-                        if ks.first().copied() == first_free {
-                            for &(i, at) in &g.obs {
-                                r[i] = (od4[at].re - self.value[i]) * self.inv_sigma[i];
-                            }
-                        }
-                        for (j, &k) in ks.iter().enumerate() {
-                            let col = column(k, gi);
-                            for &(i, at) in &g.obs {
-                                add(i, col, od4[at].eps[j] * self.inv_sigma[i]);
-                            }
-                        }
-                    }
-                }
-            }
-            return Ok(());
-        }
-        // A pass's output: the derivative columns (column j of the chunk at [j·n .. (j+1)·n])
-        // and, for the first chunk, the values.
-        let run = |&(gi, c): &(usize, Option<usize>)| -> Result<PassOutput, ModelError> {
-            let g = &self.groups[gi];
-            let p = &params[gi];
+        let column = |k: usize, gi: usize| match self.sources[k] {
+            Source::PerBand(c) => c + gi,
+            Source::Free(c) => c,
+            _ => unreachable!("free_params holds free and per-band parameters only"),
+        };
+        // One pass into `b`: the values (no free parameter), one `Dual` direction, or up to
+        // four `Dual4` directions.
+        let eval = |&(gi, c): &(usize, Option<usize>), b: &mut PassBuffers| {
+            let (g, p) = (&self.groups[gi], &params[gi]);
             let n = g.geoms.len() * n_out;
             match c.map(|c| chunks[c]) {
                 None => {
-                    let mut out = vec![0.0; n];
-                    self.model.eval(p, &g.geoms, &mut out)?;
-                    Ok((out, Vec::new()))
+                    b.out.resize(n, 0.0);
+                    self.model.eval(p, &g.geoms, &mut b.out)
                 }
                 Some(&[k]) => {
-                    let pd: Vec<Dual> = p
-                        .iter()
-                        .enumerate()
-                        .map(|(t, &v)| Dual::new(v, seed(t, k)))
-                        .collect();
-                    let mut od = vec![Dual::default(); n];
-                    self.model.eval_dual(&pd, &g.geoms, &mut od)?;
-                    let values = if Some(k) == first_free {
-                        od.iter().map(|d| d.re).collect()
-                    } else {
-                        Vec::new()
-                    };
-                    Ok((od.iter().map(|d| d.eps).collect(), values))
+                    b.pd.clear();
+                    b.pd.extend(p.iter().enumerate().map(|(t, &v)| Dual::new(v, seed(t, k))));
+                    b.od.resize(n, Dual::default());
+                    self.model.eval_dual(&b.pd, &g.geoms, &mut b.od)
                 }
                 Some(ks) => {
-                    let pd: Vec<Dual4> = p
-                        .iter()
-                        .enumerate()
-                        .map(|(t, &v)| {
-                            let mut eps = [0.0; 4];
-                            for (e, &k) in eps.iter_mut().zip(ks) {
-                                *e = seed(t, k);
-                            }
-                            Dual4::new(v, eps)
-                        })
-                        .collect();
-                    let mut od = vec![Dual4::new(0.0, [0.0; 4]); n];
-                    self.model.eval_dual4(&pd, &g.geoms, &mut od)?;
-                    let values = if ks.first().copied() == first_free {
-                        od.iter().map(|d| d.re).collect()
-                    } else {
-                        Vec::new()
-                    };
-                    let mut cols = vec![0.0; n * ks.len()];
-                    for (j, col) in cols.chunks_exact_mut(n).enumerate() {
-                        for (v, d) in col.iter_mut().zip(&od) {
-                            *v = d.eps[j];
+                    b.pd4.clear();
+                    b.pd4.extend(p.iter().enumerate().map(|(t, &v)| {
+                        let mut eps = [0.0; 4];
+                        for (e, &k) in eps.iter_mut().zip(ks) {
+                            *e = seed(t, k);
                         }
-                    }
-                    Ok((cols, values))
+                        Dual4::new(v, eps)
+                    }));
+                    b.od4.resize(n, Dual4::new(0.0, [0.0; 4]));
+                    self.model.eval_dual4(&b.pd4, &g.geoms, &mut b.od4)
                 }
             }
         };
-        let results: Vec<Result<PassOutput, ModelError>> = tasks.par_iter().map(run).collect();
-        for (&(gi, c), res) in tasks.iter().zip(results) {
-            let (vals, values) = res?;
+        // A pass's residuals (the value pass, or the real parts of the first free parameter's
+        // pass) and Jacobian entries, straight from its buffers.
+        let mut write = |&(gi, c): &(usize, Option<usize>), b: &PassBuffers| {
             let g = &self.groups[gi];
-            let values = if c.is_none() { &vals } else { &values };
-            if !values.is_empty() {
-                for &(i, at) in &g.obs {
-                    r[i] = (values[at] - self.value[i]) * self.inv_sigma[i];
+            let weighted = |i: usize, model: f64| (model - self.value[i]) * self.inv_sigma[i];
+            match c.map(|c| chunks[c]) {
+                None => {
+                    for &(i, at) in &g.obs {
+                        r[i] = weighted(i, b.out[at]);
+                    }
+                }
+                Some(&[k]) => {
+                    if Some(k) == first_free {
+                        for &(i, at) in &g.obs {
+                            r[i] = weighted(i, b.od[at].re);
+                        }
+                    }
+                    let col = column(k, gi);
+                    for &(i, at) in &g.obs {
+                        add(i, col, b.od[at].eps * self.inv_sigma[i]);
+                    }
+                }
+                Some(ks) => {
+                    if ks.first().copied() == first_free {
+                        for &(i, at) in &g.obs {
+                            r[i] = weighted(i, b.od4[at].re);
+                        }
+                    }
+                    for (j, &k) in ks.iter().enumerate() {
+                        let col = column(k, gi);
+                        for &(i, at) in &g.obs {
+                            add(i, col, b.od4[at].eps[j] * self.inv_sigma[i]);
+                        }
+                    }
                 }
             }
-            let Some(c) = c else { continue };
-            let n = g.geoms.len() * n_out;
-            for (&k, col_vals) in chunks[c].iter().zip(vals.chunks_exact(n)) {
-                let col = match self.sources[k] {
-                    Source::Free(c) => c,
-                    Source::PerBand(c) => c + gi,
-                    _ => continue,
-                };
-                for &(i, at) in &g.obs {
-                    add(i, col, col_vals[at] * self.inv_sigma[i]);
-                }
+        };
+        // Thread hand-off costs ~0.1 ms here (measured on the 2-core machine: the 6-band
+        // cross-check fit, 570 geometry passes per Jacobian, ran 15 % slower on two threads;
+        // the thesis fit, 3 996, 15 % faster). Below that the passes run here, in order, into
+        // one set of reused buffers; above, each on a thread into its own, written in order.
+        let work: usize =
+            self.groups.iter().map(|g| g.geoms.len()).sum::<usize>() * (1 + free_params.len());
+        if work < 2048 || rayon::current_num_threads() <= 1 {
+            let mut b = PassBuffers::default();
+            for task in &tasks {
+                eval(task, &mut b)?;
+                write(task, &b);
+            }
+        } else {
+            let results: Vec<Result<PassBuffers, ModelError>> = tasks
+                .par_iter()
+                .map(|task| {
+                    let mut b = PassBuffers::default();
+                    eval(task, &mut b).map(|()| b)
+                })
+                .collect();
+            for (task, b) in tasks.iter().zip(results) {
+                write(task, &b?);
             }
         }
         Ok(())

@@ -364,6 +364,13 @@ impl Objective {
     pub fn likelihood_is_normalised(&self) -> bool {
         self.ln_c.is_some()
     }
+    /// True when the least-squares rows are the problem's own: no noise column, no robust
+    /// loss, no prior rows (the Jacobian is then the problem's, written in place).
+    fn plain_least_squares(&self) -> bool {
+        self.problem.n_free() == self.dim()
+            && self.loss == Loss::Linear
+            && self.prior_rows.is_empty()
+    }
     /// Index of the noise parameter, if fitted.
     pub fn noise_index(&self) -> Option<usize> {
         match self.noise {
@@ -861,17 +868,14 @@ impl LeastSquaresProblem for Objective {
         r: &mut [f64],
         jac: &mut [f64],
     ) -> Result<(), EvalError> {
-        let n = self.dim();
-        if self.problem.n_free() == n
-            && self.loss == Loss::Linear
-            && self.prior_rows.is_empty()
-            && x.len() == n
-            && r.len() == self.n_residuals()
-        {
-            // Plain least squares: the problem's residuals and Jacobian, written in place.
+        if self.plain_least_squares() && x.len() == self.dim() && r.len() == self.n_residuals() {
+            // The problem's residuals and Jacobian, written in place.
             return LeastSquaresProblem::jacobian_col_major(&self.problem, x, r, jac);
         }
         crate::solve::lm::jacobian_transposed(self, x, r, jac)
+    }
+    fn writes_col_major(&self) -> bool {
+        self.plain_least_squares()
     }
     fn jacobian(&self, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> Result<(), EvalError> {
         let m = self.n_observations();
@@ -887,7 +891,7 @@ impl LeastSquaresProblem for Objective {
                 self.n_residuals() * n
             )));
         }
-        if nf == n && self.loss == Loss::Linear && self.prior_rows.is_empty() {
+        if self.plain_least_squares() {
             // Plain least squares (no noise column, loss or prior rows): the problem's
             // residuals and Jacobian are the objective's, written in place.
             return LeastSquaresProblem::jacobian(&self.problem, x, r, jac);

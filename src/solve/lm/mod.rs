@@ -69,7 +69,7 @@ pub use multistart::{
     multi_start, DistinctMinimum, MultiStartReport, MultiStartSettings, StartRun,
 };
 pub use problem::{
-    first_non_finite, first_non_finite_col_major, jacobian_transposed, Bounds, EvalError,
+    first_non_finite, jacobian_transposed, non_finite_jacobian_col_major, Bounds, EvalError,
     JacobianPattern, LeastSquaresProblem,
 };
 pub use report::{

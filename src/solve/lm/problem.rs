@@ -59,9 +59,10 @@ pub trait LeastSquaresProblem: Sync {
     fn jacobian(&self, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> Result<(), EvalError>;
 
     /// [`LeastSquaresProblem::jacobian`] with the Jacobian column-major (`jac[j * m + i]`),
-    /// the layout the solver factors. Problems that can write it directly override this; the
-    /// default writes row-major into a temporary and transposes ([`jacobian_transposed`]).
-    /// A non-finite entry is reported with its row-major index, as by `jacobian`.
+    /// the layout the solver factors. Problems that can write it directly override this and
+    /// [`LeastSquaresProblem::writes_col_major`]; the default writes row-major into a
+    /// temporary and transposes ([`jacobian_transposed`]). A non-finite entry is reported with
+    /// its row-major index, as by `jacobian`.
     fn jacobian_col_major(
         &self,
         x: &[f64],
@@ -69,6 +70,13 @@ pub trait LeastSquaresProblem: Sync {
         jac: &mut [f64],
     ) -> Result<(), EvalError> {
         jacobian_transposed(self, x, r, jac)
+    }
+
+    /// True when [`LeastSquaresProblem::jacobian_col_major`] writes the matrix directly (no
+    /// row-major temporary): the solver then asks for it instead of transposing a row-major
+    /// Jacobian in its own reused buffer. The default is `false`.
+    fn writes_col_major(&self) -> bool {
+        false
     }
 
     /// Name of parameter `i`, used in reports (unidentifiable directions, tables).
@@ -215,14 +223,19 @@ pub fn jacobian_transposed<P: LeastSquaresProblem + ?Sized>(
     Ok(())
 }
 
-/// The row-major index `i·n + j` of the first non-finite entry, in row-major order, of the
-/// column-major `m × n` matrix `jac` (`jac[j·m + i]`), if any.
-pub fn first_non_finite_col_major(jac: &[f64], m: usize, n: usize) -> Option<usize> {
+/// The error for the first non-finite entry, in row-major order, of the column-major `m × n`
+/// Jacobian `jac` (`jac[j·m + i]`), with its row-major index `i·n + j` as
+/// [`LeastSquaresProblem::jacobian`] reports it; `None` when every entry is finite.
+pub fn non_finite_jacobian_col_major(jac: &[f64], m: usize, n: usize) -> Option<EvalError> {
     first_non_finite(jac)?;
     (0..m)
         .flat_map(|i| (0..n).map(move |j| (i, j)))
         .find(|&(i, j)| !jac[j * m + i].is_finite())
-        .map(|(i, j)| i * n + j)
+        .map(|(i, j)| EvalError::NonFinite {
+            what: "jacobian",
+            index: i * n + j,
+            value: jac[j * m + i],
+        })
 }
 
 /// Index of the first non-finite entry of `v`, if any. The common all-finite case is one
@@ -243,7 +256,71 @@ pub fn first_non_finite(v: &[f64]) -> Option<usize> {
 
 #[cfg(test)]
 mod tests {
-    use super::first_non_finite;
+    use super::*;
+
+    /// rᵢ = x₀ + i·x₁ + [i odd]·c·x₁²/2 over four rows; the Jacobian row-major only (the
+    /// default column-major path transposes it); `c` may be made non-finite.
+    struct Small {
+        c: f64,
+    }
+    impl LeastSquaresProblem for Small {
+        fn n_params(&self) -> usize {
+            2
+        }
+        fn n_residuals(&self) -> usize {
+            4
+        }
+        fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), EvalError> {
+            for (i, ri) in r.iter_mut().enumerate() {
+                let odd = (i % 2) as f64;
+                *ri = x[0] + i as f64 * x[1] + odd * self.c * x[1] * x[1] * 0.5;
+            }
+            Ok(())
+        }
+        fn jacobian(&self, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> Result<(), EvalError> {
+            self.residuals(x, r)?;
+            for i in 0..4 {
+                jac[i * 2] = 1.0;
+                jac[i * 2 + 1] = i as f64 + if i % 2 == 1 { self.c * x[1] } else { 0.0 };
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn lm_default_column_major_jacobian_is_the_transpose_with_row_major_error_index() {
+        let (x, mut r, mut rows) = ([0.5, 2.0], [0.0; 4], [0.0; 8]);
+        let p = Small { c: 3.0 };
+        p.jacobian(&x, &mut r, &mut rows).unwrap();
+        let (mut rc, mut cols) = ([0.0; 4], [0.0; 8]);
+        p.jacobian_col_major(&x, &mut rc, &mut cols).unwrap();
+        assert!(!p.writes_col_major());
+        assert_eq!(rc, r);
+        for i in 0..4 {
+            for j in 0..2 {
+                assert_eq!(cols[j * 4 + i], rows[i * 2 + j]);
+            }
+        }
+        assert!(non_finite_jacobian_col_major(&cols, 4, 2).is_none());
+        // A wrong buffer length is a shape error, not a panic.
+        assert!(matches!(
+            p.jacobian_col_major(&x, &mut rc, &mut [0.0; 7]),
+            Err(EvalError::Shape(_))
+        ));
+        // Non-finite entries in column 1 of rows 1 and 3 only: the first in row-major order
+        // is (1, 1), index 3, as the row-major scan reports it.
+        let p = Small { c: f64::INFINITY };
+        p.jacobian(&x, &mut r, &mut rows).unwrap();
+        p.jacobian_col_major(&x, &mut rc, &mut cols).unwrap();
+        assert_eq!(first_non_finite(&rows), Some(3));
+        match non_finite_jacobian_col_major(&cols, 4, 2) {
+            Some(EvalError::NonFinite { what, index, value }) => {
+                assert_eq!((what, index), ("jacobian", 3));
+                assert_eq!(value.to_bits(), rows[index].to_bits());
+            }
+            other => panic!("expected a non-finite Jacobian entry, got {other:?}"),
+        }
+    }
 
     #[test]
     fn lm_first_non_finite_finds_the_first_bad_entry() {

@@ -36,7 +36,7 @@ use nalgebra::{DMatrix, DVector};
 
 use super::jac::{Jac, SparseRows};
 use super::problem::{
-    first_non_finite, first_non_finite_col_major, Bounds, EvalError, JacobianPattern,
+    first_non_finite, non_finite_jacobian_col_major, Bounds, EvalError, JacobianPattern,
     LeastSquaresProblem,
 };
 use super::report::{analyse, BoundState, ConvergenceCriterion, FinalState, LmReport, Termination};
@@ -309,36 +309,17 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
         let Jac::Dense(jac) = jac else {
             unreachable!("a dense evaluator fills dense Jacobians (new_jac)")
         };
-        if self.free.len() == self.n_full {
-            // Every parameter varies: the problem writes the column-major matrix the
-            // iteration factors, in place (no row-major buffer, no transpose).
-            let res = self.problem.jacobian_col_major(
-                &self.x_full,
-                &mut self.r_scratch,
-                jac.as_mut_slice(),
-            );
-            if let Err(e) = res {
-                return self.fail(e);
-            }
-            if let Some(e) = non_finite_residual(&self.r_scratch) {
-                return self.fail(e);
-            }
-            if let Some(index) = first_non_finite_col_major(jac.as_slice(), self.m, self.n_full) {
-                let value = jac[(index / self.n_full, index % self.n_full)];
-                return self.fail(EvalError::NonFinite {
-                    what: "jacobian",
-                    index,
-                    value,
-                });
-            }
-            if let Some(r) = r {
-                r.as_mut_slice().copy_from_slice(&self.r_scratch);
-            }
-            return true;
-        }
-        let res = self
-            .problem
-            .jacobian(&self.x_full, &mut self.r_scratch, &mut self.jac_buf);
+        // Every parameter varies and the problem writes column-major: the matrix the
+        // iteration factors, in place (no row-major buffer, no transpose). Otherwise
+        // row-major into the reused buffer, and the free columns copied out below.
+        let all_free = self.free.len() == self.n_full && self.problem.writes_col_major();
+        let res = if all_free {
+            self.problem
+                .jacobian_col_major(&self.x_full, &mut self.r_scratch, jac.as_mut_slice())
+        } else {
+            self.problem
+                .jacobian(&self.x_full, &mut self.r_scratch, &mut self.jac_buf)
+        };
         if let Err(e) = res {
             return self.fail(e);
         }
@@ -346,20 +327,36 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
             return self.fail(e);
         }
         let nf = self.n_full;
-        if first_non_finite(&self.jac_buf).is_some() {
-            let free = self.free;
-            let bad = (0..self.m)
-                .flat_map(|i| free.iter().map(move |&j| i * nf + j))
-                .find(|&t| !self.jac_buf[t].is_finite());
-            if let Some(t) = bad {
-                let value = self.jac_buf[t];
-                return self.fail(EvalError::NonFinite {
-                    what: "jacobian",
-                    index: t,
-                    value,
-                });
+        if all_free {
+            if let Some(e) = non_finite_jacobian_col_major(jac.as_slice(), self.m, nf) {
+                return self.fail(e);
             }
+        } else {
+            if first_non_finite(&self.jac_buf).is_some() {
+                let free = self.free;
+                let bad = (0..self.m)
+                    .flat_map(|i| free.iter().map(move |&j| i * nf + j))
+                    .find(|&t| !self.jac_buf[t].is_finite());
+                if let Some(t) = bad {
+                    let value = self.jac_buf[t];
+                    return self.fail(EvalError::NonFinite {
+                        what: "jacobian",
+                        index: t,
+                        value,
+                    });
+                }
+            }
+            self.copy_free_columns(jac);
         }
+        if let Some(r) = r {
+            r.as_mut_slice().copy_from_slice(&self.r_scratch);
+        }
+        true
+    }
+
+    /// The free columns of the row-major buffer into the column-major matrix `jac`.
+    fn copy_free_columns(&self, jac: &mut DMatrix<f64>) {
+        let nf = self.n_full;
         // Row-major buffer → column-major matrix in blocks of rows that stay in cache.
         const BLOCK: usize = 64;
         for i0 in (0..self.m).step_by(BLOCK) {
@@ -371,10 +368,6 @@ impl<'a, P: LeastSquaresProblem + ?Sized> Evaluator<'a, P> {
                 }
             }
         }
-        if let Some(r) = r {
-            r.as_mut_slice().copy_from_slice(&self.r_scratch);
-        }
-        true
     }
 
     /// [`Evaluator::jacobian`] through the problem's pattern (x already set).
