@@ -647,13 +647,14 @@ fn specular_at<T: Real>(p: &[T], g: &Geometry, (rs, rp): (T, T), o: &mut [T]) {
     o[8] = srel;
 }
 
-/// Number of outputs of `specular_mirror` and of `lambertian_cuticle` (the fixed sizes of
-/// [`mirror_pair`]'s per-geometry blocks).
-pub const MIRROR_PAIR_OUTPUTS: (usize, usize) = (SM_OUTPUTS.len(), LC_OUTPUTS.len());
+/// Positions of the wax parameters (n_w, n_w_slope, thickness_nm, n_sub) among
+/// `specular_mirror`'s and `lambertian_cuticle`'s parameters: the two ranges
+/// [`mirror_pair`] requires equal.
+pub const MIRROR_PAIR_WAX: (std::ops::Range<usize>, std::ops::Range<usize>) = (2..6, 1..5);
 
 /// `specular_mirror` (parameters `spec`) and `lambertian_cuticle` (`diff`) at the mirror
 /// geometries `geoms` (θr = θi), handing `sink` each geometry's index and the two parts'
-/// output blocks. The wax of the two parts must be one (`spec[2..6] == diff[1..5]`, value
+/// output blocks. The wax of the two parts must be one ([`MIRROR_PAIR_WAX`], value
 /// and derivative parts: n_w, n_w_slope, thickness_nm, n_sub): the surface pair at θi is then
 /// the same for both, and is computed once per geometry instead of once per part — the film
 /// is most of either part's cost. The same numbers as evaluating the two models.
@@ -673,7 +674,10 @@ pub fn mirror_pair<T: Real>(
     };
     if spec.len() != SM_PARAMS.len()
         || diff.len() != LC_PARAMS.len()
-        || !spec[2..6].iter().zip(&diff[1..5]).all(|(a, b)| same(a, b))
+        || !spec[MIRROR_PAIR_WAX.0]
+            .iter()
+            .zip(&diff[MIRROR_PAIR_WAX.1])
+            .all(|(a, b)| same(a, b))
     {
         return Err(ModelError::Shape(format!(
             "mirror_pair: {} specular and {} diffuse parameters with one wax expected",

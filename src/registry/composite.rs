@@ -29,6 +29,7 @@
 //! naming the composite and the key.
 
 use super::RegistryError;
+use crate::problem::with_scratch;
 use cuticle_models::model::{
     check_ranges, eval_as_constants, Capabilities, Geometry, Input, Model, ModelError, OutputSpec,
     ParamSpec,
@@ -373,20 +374,6 @@ impl Composite {
         self.parts.iter().map(|p| p.model.id()).collect()
     }
 
-    fn map_geoms(&self, geoms: &[Geometry]) -> Vec<Geometry> {
-        match self.mode {
-            GeometryMode::Direct => geoms.to_vec(),
-            GeometryMode::Mirror => geoms
-                .iter()
-                .map(|g| Geometry {
-                    theta_r: g.theta_i,
-                    phi: std::f64::consts::PI,
-                    ..*g
-                })
-                .collect(),
-        }
-    }
-
     fn eval_generic<T: EvalScalar>(
         &self,
         p: &[T],
@@ -410,13 +397,8 @@ impl Composite {
                     // Same sums in the same order as below: 0 + specular + diffuse.
                     cuticle_models::leaf::mirror_pair(sp, dp, geoms, |i, so, dout| {
                         let row = &mut out[i * n_out..(i + 1) * n_out];
-                        for (part, block) in [(spec, so), (diff, dout)] {
-                            for (&v, o) in block.iter().zip(&part.out_map) {
-                                if let Some(o) = *o {
-                                    row[o] += v;
-                                }
-                            }
-                        }
+                        add_part(row, so, &spec.out_map);
+                        add_part(row, dout, &diff.out_map);
                     })
                 })
             });
@@ -440,12 +422,8 @@ impl Composite {
                         } else {
                             T::eval_model(part.model.as_ref(), cp, g, buf)?;
                         }
-                        for (row, chunk) in out.chunks_exact_mut(n_out).zip(buf.chunks_exact(m)) {
-                            for (&v, o) in chunk.iter().zip(&part.out_map) {
-                                if let Some(o) = *o {
-                                    row[o] += v;
-                                }
-                            }
+                        for (row, block) in out.chunks_exact_mut(n_out).zip(buf.chunks_exact(m)) {
+                            add_part(row, block, &part.out_map);
                         }
                         Ok(())
                     })?;
@@ -461,16 +439,23 @@ impl Composite {
 /// (n_w, n_w_slope, thickness_nm, n_sub) of both, so [`cuticle_models::leaf::mirror_pair`]
 /// applies.
 fn is_mirror_pair(mode: GeometryMode, parts: &[Part]) -> bool {
-    let (sm, lc) = cuticle_models::leaf::MIRROR_PAIR_OUTPUTS;
+    let (spec_wax, diff_wax) = cuticle_models::leaf::MIRROR_PAIR_WAX;
     matches!(parts, [a, b]
         if mode == GeometryMode::Mirror
             && a.model.id() == "specular_mirror"
             && b.model.id() == "lambertian_cuticle"
-            && a.model.outputs().len() == sm
-            && b.model.outputs().len() == lc
-            && a.sources.len() == 7
-            && b.sources.len() == 5
-            && a.sources[2..6] == b.sources[1..5])
+            && a.sources[spec_wax] == b.sources[diff_wax])
+}
+
+/// Add one geometry's block of a part's outputs into the composite's `row`, each output to
+/// the composite output it feeds (`out_map`), if any.
+#[inline]
+fn add_part<T: Real>(row: &mut [T], block: &[T], out_map: &[Option<usize>]) {
+    for (&v, o) in block.iter().zip(out_map) {
+        if let Some(o) = *o {
+            row[o] += v;
+        }
+    }
 }
 
 /// Parameters a part holds on the stack (more go to the heap).
@@ -495,33 +480,32 @@ fn with_part_params<T: Real, R>(sources: &[Source], p: &[T], f: impl FnOnce(&[T]
     }
 }
 
+/// The geometry a component sees: the caller's (direct mode) or its mirror view
+/// (θr = θi, φ = 180°).
+fn component_view(mode: GeometryMode, g: &Geometry) -> Geometry {
+    match mode {
+        GeometryMode::Direct => *g,
+        GeometryMode::Mirror => Geometry {
+            theta_r: g.theta_i,
+            phi: std::f64::consts::PI,
+            ..*g
+        },
+    }
+}
+
 thread_local! {
     static GEOMS: std::cell::RefCell<Vec<Geometry>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
-/// `f` on the geometries the components see: the caller's (direct mode) or their mirror
-/// mapping, built in a per-thread buffer (a fresh one when a nested composite holds it).
+/// `f` on the geometries the components see ([`component_view`]): the caller's slice in
+/// direct mode, else mapped into a per-thread buffer ([`with_scratch`]).
 fn with_geoms<R>(mode: GeometryMode, geoms: &[Geometry], f: impl FnOnce(&[Geometry]) -> R) -> R {
-    let map = |v: &mut Vec<Geometry>| {
-        v.clear();
-        v.extend(geoms.iter().map(|g| Geometry {
-            theta_r: g.theta_i,
-            phi: std::f64::consts::PI,
-            ..*g
-        }));
-    };
     match mode {
         GeometryMode::Direct => f(geoms),
-        GeometryMode::Mirror => GEOMS.with(|c| match c.try_borrow_mut() {
-            Ok(mut v) => {
-                map(&mut v);
-                f(&v)
-            }
-            Err(_) => {
-                let mut v = Vec::new();
-                map(&mut v);
-                f(&v)
-            }
+        GeometryMode::Mirror => with_scratch(&GEOMS, |v| {
+            v.clear();
+            v.extend(geoms.iter().map(|g| component_view(mode, g)));
+            f(v)
         }),
     }
 }
@@ -548,17 +532,14 @@ trait EvalScalar: Real {
         eval_as_constants(m, p, g, out)
     }
 }
-/// [`EvalScalar::with_buf`] from a per-thread `RefCell<Vec<T>>`.
+/// [`EvalScalar::with_buf`] from a per-thread `RefCell<Vec<T>>` ([`with_scratch`]).
 macro_rules! scratch_buf {
     ($t:ty) => {
         fn with_buf<R>(f: impl FnOnce(&mut Vec<$t>) -> R) -> R {
             thread_local! {
                 static BUF: std::cell::RefCell<Vec<$t>> = const { std::cell::RefCell::new(Vec::new()) };
             }
-            BUF.with(|c| match c.try_borrow_mut() {
-                Ok(mut v) => f(&mut v),
-                Err(_) => f(&mut Vec::new()),
-            })
+            with_scratch(&BUF, f)
         }
     };
 }
@@ -633,9 +614,9 @@ impl Model for Composite {
         Ok(())
     }
     fn check_geometry(&self, g: &Geometry) -> Result<(), ModelError> {
-        let mapped = self.map_geoms(std::slice::from_ref(g));
+        let seen = component_view(self.mode, g);
         for part in &self.parts {
-            part.model.check_geometry(&mapped[0])?;
+            part.model.check_geometry(&seen)?;
         }
         Ok(())
     }
