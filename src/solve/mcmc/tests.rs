@@ -295,50 +295,20 @@ fn ensemble_nan_is_rejected_and_reported_or_raised() {
 // ---------------------------------------------------------------------------------------------
 // Known targets.
 
-/// Run one ensemble on the correlated 10-D Gaussian and check means (3 MCSE) and sds (5 %).
-fn gaussian10_check(
-    moves: Vec<(Move, f64)>,
-    n_walkers: usize,
-    n_steps: u64,
-    discard: usize,
-    seed: u64,
-) {
-    // Every 5th step stored; `discard` counts stored rows.
-    let t = correlated_gaussian(10, 1e3, 11);
-    let sds: Vec<f64> = (0..10).map(|i| t.cov[i * 10 + i].sqrt()).collect();
-    let start = ball(
-        &t.mean,
-        &sds.iter().map(|s| 0.1 * s).collect::<Vec<_>>(),
-        n_walkers,
-        seed,
-    );
-    let mut s = EnsembleSampler::new(&t, config(moves).with_store_every(5), &start, seed).unwrap();
-    s.run_to(n_steps).unwrap();
-    let d = s.chain().chain(discard, 1, false).unwrap();
-    let sum = s.summary(discard).unwrap();
-    let acc = s.acceptance_fraction().iter().sum::<f64>() / n_walkers as f64;
-    println!(
-        "acceptance {acc:.3}, τ max {:.1} steps, warnings {:?}",
-        sum.autocorr.max(),
-        sum.warnings
-    );
-    for k in 0..10 {
-        let (m, mcse, sd, _) = moments(&d, k);
-        let z = (m - t.mean[k]) / mcse;
-        println!("  x{k}: mean {m:.4} ± {mcse:.4} (truth {:.4}, z = {z:+.2}), sd {sd:.4} / {:.4} = {:.4}, ess_bulk {:.0}", t.mean[k], sds[k], sd / sds[k], sum.params[k].ess_bulk);
-        assert!(
-            z.abs() < 3.0,
-            "x{k}: mean {m} is {z:.2} MCSE from {}",
-            t.mean[k]
-        );
-        assert!(
-            (sd / sds[k] - 1.0).abs() < 0.05,
-            "x{k}: sd {sd} vs {}",
-            sds[k]
-        );
+/// One row of `cuticle validate mcmc`'s 10-D Gaussian checks, by sampler name: means within
+/// 3 MCSE and sds within 5 %. The run and its bars live in `validate::gaussian10`, so the
+/// tests and the installed check cannot drift apart.
+fn gaussian10_case(sampler: &str) {
+    let (name, moves, discard, seed) = super::validate::gaussian10_cases()
+        .into_iter()
+        .find(|c| c.0 == sampler)
+        .unwrap_or_else(|| panic!("no 10-D Gaussian check named {sampler}"));
+    let checks = super::validate::gaussian10(name, moves, discard, seed);
+    assert_eq!(checks.len(), 2, "{checks:?}");
+    for c in &checks {
+        println!("{}: {:.3} ({})", c.quantity, c.value, c.bar);
+        assert!(c.passed, "{}: {} fails {}", c.quantity, c.value, c.bar);
     }
-    assert!(acc > 0.1 && acc < 0.9);
-    assert!(sum.autocorr.is_reliable(), "{:?}", sum.autocorr.warnings);
 }
 
 /// Correlated 10-D Gaussian, condition number 10³, stretch move. The ensemble is affine
@@ -351,42 +321,26 @@ fn gaussian10_check(
 /// 5 000 steps it was 1.4: short chains underestimate τ, hence the length.)
 #[test]
 fn ensemble_stretch_gaussian10_moments() {
-    gaussian10_check(vec![(Move::stretch(), 1.0)], 40, 20_000, 400, 21);
+    gaussian10_case("ensemble stretch");
 }
 
 /// Same target, differential evolution (τ ≈ 33 steps).
 #[test]
 fn ensemble_de_gaussian10_moments() {
-    gaussian10_check(
-        vec![(Move::differential_evolution(), 1.0)],
-        40,
-        20_000,
-        200,
-        22,
-    );
+    gaussian10_case("ensemble DE");
 }
 
 /// Same target, the Student-t independence move alone (40 walkers: complements of 20 for a
 /// 10-D covariance).
 #[test]
 fn ensemble_student_t_gaussian10_moments() {
-    gaussian10_check(vec![(Move::student_t(), 1.0)], 40, 20_000, 200, 24);
+    gaussian10_case("ensemble Student-t");
 }
 
 /// Same target, a weighted mixture of all three moves.
 #[test]
 fn ensemble_mixture_gaussian10_moments() {
-    gaussian10_check(
-        vec![
-            (Move::stretch(), 0.4),
-            (Move::differential_evolution(), 0.4),
-            (Move::snooker(), 0.2),
-        ],
-        40,
-        20_000,
-        200,
-        23,
-    );
+    gaussian10_case("ensemble stretch+DE+snooker");
 }
 
 /// Rosenbrock with a mixture of moves (the ridge is strongly curved, so τ ≈ 1300 steps; a

@@ -220,7 +220,12 @@ fn config(moves: Vec<(Move, f64)>) -> Result<EnsembleConfig, McmcError> {
 }
 
 /// Correlated 10-D Gaussian: worst mean z-score and worst relative sd error.
-fn gaussian10(name: &str, moves: Vec<(Move, f64)>, discard: usize, seed: u64) -> Vec<McmcCheck> {
+pub(super) fn gaussian10(
+    name: &str,
+    moves: Vec<(Move, f64)>,
+    discard: usize,
+    seed: u64,
+) -> Vec<McmcCheck> {
     let t0 = std::time::Instant::now();
     let target = "gaussian 10-D, cond 1e3";
     let run = || -> Result<Vec<McmcCheck>, McmcError> {
@@ -553,13 +558,12 @@ fn evidence() -> Vec<McmcCheck> {
     run().unwrap_or_else(|e| failed(target, name, &e))
 }
 
-/// Run every check (see the module docs) and collect the table.
-pub fn validate_mcmc() -> McmcValidation {
-    let t0 = std::time::Instant::now();
-    type Job = Box<dyn Fn() -> Vec<McmcCheck> + Send + Sync>;
-    // The 10-D Gaussian checks: (sampler name, moves, stored rows discarded, seed).
-    type GaussianCheck = (&'static str, Vec<(Move, f64)>, usize, u64);
-    let gaussians: Vec<GaussianCheck> = vec![
+/// The 10-D Gaussian checks: (sampler name, moves, stored rows discarded, seed).
+pub(super) type GaussianCase = (&'static str, Vec<(Move, f64)>, usize, u64);
+
+/// The 10-D Gaussian rows of the table (the unit tests run them by name).
+pub(super) fn gaussian10_cases() -> Vec<GaussianCase> {
+    vec![
         ("ensemble stretch", vec![(Move::stretch(), 1.0)], 400, 21),
         (
             "ensemble DE",
@@ -589,7 +593,14 @@ pub fn validate_mcmc() -> McmcValidation {
             200,
             25,
         ),
-    ];
+    ]
+}
+
+/// Run every check (see the module docs) and collect the table.
+pub fn validate_mcmc() -> McmcValidation {
+    let t0 = std::time::Instant::now();
+    type Job = Box<dyn Fn() -> Vec<McmcCheck> + Send + Sync>;
+    let gaussians = gaussian10_cases();
     let mut jobs: Vec<Job> = vec![Box::new(rosenbrock)];
     for (name, moves, discard, seed) in gaussians {
         jobs.push(Box::new(move || {
