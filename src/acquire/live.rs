@@ -12,6 +12,9 @@
 //! (after the run is complete) reduces the whole run — DHRF included, the same dataset as
 //! `cuticle reduce` — fits it, and writes `RUN/fit_live.json` atomically with every estimate.
 //! A resumed run starts a new `LiveFit`; its first reduction reads the frames already there.
+//! Each fit starts from the last estimate that converged to a determined point (finite standard
+//! errors, inside the bounds); the final fit also runs from the spec's own start and keeps the
+//! lower χ², so a partial fit stuck on a plateau cannot decide the result of the run.
 
 use super::plan::{schedule, ScanPlan, Step};
 use super::run::{AcquireObserver, Progress};
@@ -60,6 +63,21 @@ pub struct LiveEstimate {
     pub fit_s: f64,
     /// Why there is no fit this time (set-up error, too few data), if so.
     pub error: Option<String>,
+}
+
+impl LiveEstimate {
+    /// Whether this estimate may seed the next fit: converged, inside the bounds, and every
+    /// scalar parameter determined (finite standard error no larger than its value).
+    pub fn is_sane_start(&self) -> bool {
+        self.success
+            && !self.params.is_empty()
+            && self.params.iter().all(|p| {
+                p.value.is_finite()
+                    && p.bound == "Free"
+                    && p.stderr
+                        .is_some_and(|se| se.is_finite() && se <= p.value.abs())
+            })
+    }
 }
 
 /// The JSON written to `RUN/fit_live.json`.
@@ -163,23 +181,55 @@ impl<O: AcquireObserver> LiveFit<O> {
         }
     }
 
-    /// Warm start: the last converged scalar estimates, unless the user gave a start or fixed
-    /// value.
-    fn spec_now(&self) -> FitSpec {
+    /// Warm start: the scalar estimates of the last fit that converged to a sane point (see
+    /// [`LiveEstimate::is_sane_start`]), unless the user gave a start or fixed value; `None`
+    /// when no earlier fit qualifies (the spec's own start is used).
+    ///
+    /// Early fits see few frames; one that lands on a degenerate plateau (σs so large the
+    /// specular term vanishes, its standard error 1e12) must not seed every later fit.
+    pub(super) fn warm_spec(&self) -> Option<FitSpec> {
+        let e = self.estimates.iter().rev().find(|e| e.is_sane_start())?;
         let mut spec = self.spec.clone();
-        if let Some(e) = self.estimates.iter().rev().find(|e| e.success) {
-            for p in &e.params {
-                let given = spec
-                    .start
-                    .iter()
-                    .chain(&spec.fixed)
-                    .any(|(n, _)| *n == p.name);
-                if !given && p.bound != "Fixed" && p.value.is_finite() {
-                    spec.start.push((p.name.clone(), p.value));
-                }
+        for p in &e.params {
+            let given = spec
+                .start
+                .iter()
+                .chain(&spec.fixed)
+                .any(|(n, _)| *n == p.name);
+            if !given {
+                spec.start.push((p.name.clone(), p.value));
             }
         }
-        spec
+        Some(spec)
+    }
+
+    /// The fit of `obs`: from the warm start when there is one; the final fit (`complete`)
+    /// also from the spec's own start, keeping the lower χ² (so the result of the whole run
+    /// does not depend on which partial fits happened to converge where).
+    pub(super) fn fit_now(
+        &self,
+        obs: Vec<crate::problem::Observation>,
+        complete: bool,
+    ) -> Result<FitSummary, String> {
+        let cold =
+            || fit_lm(self.model.clone(), obs.clone(), &self.spec).map_err(|e| e.to_string());
+        let Some(spec) = self.warm_spec() else {
+            return cold();
+        };
+        let warm = fit_lm(self.model.clone(), obs.clone(), &spec).map_err(|e| e.to_string());
+        if !complete {
+            return warm;
+        }
+        match (warm, cold()) {
+            (Ok(w), Ok(c)) => {
+                // Prefer the converged one; among equals, the lower χ².
+                let better_cold =
+                    (c.success && !w.success) || (c.success == w.success && c.chi2 < w.chi2);
+                Ok(if better_cold { c } else { w })
+            }
+            (Ok(w), Err(_)) => Ok(w),
+            (Err(_), c) => c,
+        }
     }
 
     /// Reduce (prefix of `done` frames, or the whole run) and fit; record and report.
@@ -217,8 +267,7 @@ impl<O: AcquireObserver> LiveFit<O> {
                     .map_err(|err| err.to_string())
                     .and_then(|obs| {
                         e.n_obs = obs.len();
-                        fit_lm(self.model.clone(), obs, &self.spec_now())
-                            .map_err(|err| err.to_string())
+                        self.fit_now(obs, complete)
                     });
                 match fit {
                     Err(err) => e.error = Some(format!("fit: {err}")),

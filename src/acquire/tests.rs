@@ -1054,6 +1054,104 @@ fn acquire_with_live_fit_recovers_the_simulated_leaf() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// A scalar estimate for the warm-start tests.
+fn estimate_with(
+    value: f64,
+    stderr: Option<f64>,
+    bound: &str,
+    success: bool,
+) -> super::live::LiveEstimate {
+    super::live::LiveEstimate {
+        frames_done: 13,
+        frames_total: 37,
+        complete: false,
+        rows: 24,
+        n_obs: 24,
+        params: vec![crate::fit::FittedParam {
+            name: "sigma_nm".into(),
+            value,
+            stderr,
+            stderr_missing: None,
+            bound: bound.into(),
+        }],
+        per_band_values: 3,
+        reduced_chi2: Some(1.0),
+        termination: "Converged".into(),
+        success,
+        reduce_s: 0.0,
+        fit_s: 0.0,
+        error: None,
+    }
+}
+
+#[test]
+fn live_fit_warm_starts_only_from_sane_estimates_and_the_final_fit_also_from_cold() {
+    use super::live::LiveFit;
+    use crate::batch::observations_for;
+    use crate::reduce::{reduce_to_dataset, ReduceOptions};
+    // What may seed a fit: converged, inside the bounds, a finite stderr below the value.
+    assert!(estimate_with(70.0, Some(3.0), "Free", true).is_sane_start());
+    // The plateau a few-frame fit once reached (σs = 409 ± 7e12): not a start.
+    assert!(!estimate_with(409.0, Some(7e12), "Free", true).is_sane_start());
+    assert!(!estimate_with(70.0, None, "Free", true).is_sane_start());
+    assert!(!estimate_with(70.0, Some(3.0), "AtUpper", true).is_sane_start());
+    assert!(!estimate_with(70.0, Some(3.0), "Free", false).is_sane_start());
+    assert!(!estimate_with(f64::NAN, Some(3.0), "Free", true).is_sane_start());
+
+    let plan = mini_mirror();
+    let out = tmp("live-warm");
+    full_run(&plan, &out);
+    let reg = Registry::builtin().unwrap();
+    let model = reg.get("leaf_mirror").unwrap();
+    let mut live = LiveFit::new(
+        AutoObserver::default(),
+        &plan,
+        &out,
+        model.clone(),
+        truth_spec(&plan),
+        vec![],
+    );
+    let start_of = |spec: &crate::fit::FitSpec| {
+        spec.start
+            .iter()
+            .find(|(n, _)| n == "sigma_nm")
+            .map(|(_, v)| *v)
+    };
+    assert!(live.warm_spec().is_none(), "no estimates yet");
+    live.estimates
+        .push(estimate_with(65.0, Some(2.0), "Free", true));
+    live.estimates
+        .push(estimate_with(409.0, Some(7e12), "Free", true));
+    // The last sane estimate seeds, not the last one.
+    assert_eq!(live.warm_spec().and_then(|s| start_of(&s)), Some(65.0));
+
+    // A warm start on the plateau side (sane-looking, so it is taken): the final fit also
+    // runs from the spec's own start and keeps the lower χ², so it is no worse than either.
+    live.estimates
+        .push(estimate_with(1500.0, Some(100.0), "Free", true));
+    assert_eq!(live.warm_spec().and_then(|s| start_of(&s)), Some(1500.0));
+    let (ds, _) = reduce_to_dataset(&out, &ReduceOptions::default()).unwrap();
+    let obs = observations_for(&ds, model.as_ref(), &[]).unwrap();
+    let cold = crate::fit::fit_lm(model.clone(), obs.clone(), &truth_spec(&plan)).unwrap();
+    let warm = crate::fit::fit_lm(model.clone(), obs.clone(), &live.warm_spec().unwrap()).unwrap();
+    // From there LM stays on the plateau where the specular term is gone.
+    assert!(warm.chi2 > 10.0 * cold.chi2, "{}", warm.brief());
+    let fin = live.fit_now(obs.clone(), true).unwrap();
+    assert!(
+        fin.chi2 <= cold.chi2 && fin.chi2 <= warm.chi2,
+        "{} {} {}",
+        fin.chi2,
+        cold.chi2,
+        warm.chi2
+    );
+    let sig = fin.params.iter().find(|p| p.name == "sigma_nm").unwrap();
+    assert!((sig.value - 71.67).abs() < 5.0, "{}", fin.brief());
+    // A partial fit takes the warm start alone.
+    let part = live.fit_now(obs, false).unwrap();
+    assert_eq!(part.chi2, warm.chi2);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 fn live_child_run(out: &Path) {
     use super::live::LiveFit;
     let plan = mini_mirror();
