@@ -48,6 +48,13 @@ impl LeastSquaresProblem for FitProblem {
     fn writes_col_major(&self) -> bool {
         true
     }
+    /// Dual-number passes carry the residuals as their real parts (equal to the f64 pass's to
+    /// rounding, bit for bit for most models: test `fit_problem_jacobian_residuals_are_the_
+    /// residuals`); the Jacobian of the 6-band `leaf_mirror` cross-check fit costs 3 residual
+    /// passes.
+    fn speculative_jacobian(&self) -> bool {
+        true
+    }
     fn param_name(&self, i: usize) -> String {
         self.names()[i].clone()
     }

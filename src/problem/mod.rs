@@ -1177,4 +1177,76 @@ mod tests {
             .residuals_jacobian_sparse(&x, &mut rs, &mut vals[1..])
             .is_err());
     }
+
+    /// The LM solver takes the residuals of a Jacobian pass at a trial point in place of a
+    /// residual pass (`LeastSquaresProblem::speculative_jacobian`): they must agree, to
+    /// rounding. Checked over every built-in model, all parameters free at their defaults (the
+    /// last one per band), for the row-major, column-major and sparse passes; for most models
+    /// (`leaf_mirror` among them) they agree bit for bit, so its fit is unchanged by it.
+    #[test]
+    fn fit_problem_jacobian_residuals_are_the_residuals() {
+        use crate::solve::lm::LeastSquaresProblem;
+        let reg = Registry::builtin().unwrap();
+        let (mut checked, mut identical) = (Vec::new(), Vec::new());
+        for m in reg.models() {
+            let mut obs = Vec::new();
+            for wl in [550.0, 800.0] {
+                for (ti, tr, phi) in [(10.0, 10.0, 180.0), (40.0, 40.0, 180.0), (60.0, 20.0, 90.0)]
+                {
+                    for k in 0..m.outputs().len() {
+                        obs.push(Observation {
+                            geom: Geometry::from_deg(ti, tr, phi, wl),
+                            output: k,
+                            value: 0.1,
+                            sigma: 0.01,
+                        });
+                    }
+                }
+            }
+            let specs = m.params();
+            let roles: Vec<Role> = specs
+                .iter()
+                .enumerate()
+                .map(|(i, s)| {
+                    if i == specs.len() - 1 && specs.len() > 1 {
+                        Role::PerBand(s.default)
+                    } else {
+                        Role::Free(s.default)
+                    }
+                })
+                .collect();
+            let prob = FitProblem::new(m.clone(), obs, roles).unwrap();
+            assert!(LeastSquaresProblem::speculative_jacobian(&prob));
+            let x = prob.start().to_vec();
+            let (n, nf) = (prob.n_residuals(), prob.n_free());
+            let mut r = vec![0.0; n];
+            LeastSquaresProblem::residuals(&prob, &x, &mut r).unwrap();
+            let (mut rj, mut j) = (vec![0.0; n], vec![0.0; n * nf]);
+            let mut vals = vec![0.0; prob.jacobian_pattern().nnz()];
+            let mut same = true;
+            for pass in ["row-major", "col-major", "sparse"] {
+                rj.fill(f64::NAN);
+                match pass {
+                    "row-major" => prob.residuals_jacobian(&x, &mut rj, &mut j),
+                    "col-major" => prob.residuals_jacobian_col_major(&x, &mut rj, &mut j),
+                    _ => prob.residuals_jacobian_sparse(&x, &mut rj, &mut vals),
+                }
+                .unwrap();
+                for (i, (a, b)) in rj.iter().zip(&r).enumerate() {
+                    assert!(
+                        (a - b).abs() <= 1e-13 * b.abs(),
+                        "{} {pass}: residual {i}: {a} vs {b}",
+                        m.id()
+                    );
+                    same &= a.to_bits() == b.to_bits();
+                }
+            }
+            checked.push(m.id());
+            if same {
+                identical.push(m.id());
+            }
+        }
+        assert!(checked.len() >= 15, "{checked:?}");
+        assert!(identical.contains(&"leaf_mirror"), "{identical:?}");
+    }
 }

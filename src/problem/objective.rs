@@ -877,6 +877,9 @@ impl LeastSquaresProblem for Objective {
     fn writes_col_major(&self) -> bool {
         self.plain_least_squares()
     }
+    fn speculative_jacobian(&self) -> bool {
+        self.plain_least_squares() && LeastSquaresProblem::speculative_jacobian(&self.problem)
+    }
     fn jacobian(&self, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> Result<(), EvalError> {
         let m = self.n_observations();
         let n = self.dim();

@@ -79,6 +79,18 @@ pub trait LeastSquaresProblem: Sync {
         false
     }
 
+    /// True when [`LeastSquaresProblem::jacobian`] (and its column-major and sparse forms)
+    /// fills the same residuals as [`LeastSquaresProblem::residuals`] (to rounding) at the cost
+    /// of a few residual evaluations (dual numbers, analytic derivatives): the solver then
+    /// evaluates both at the first trial point of an iteration, so an accepted step costs one
+    /// pass instead of a residual pass plus a Jacobian pass (a rejected one wastes the
+    /// Jacobian). Where the residuals agree bit for bit the iterates are the same either way.
+    /// The default is `false` (a finite-difference Jacobian costs `n` residual evaluations,
+    /// too much to risk on a step that may be rejected).
+    fn speculative_jacobian(&self) -> bool {
+        false
+    }
+
     /// Name of parameter `i`, used in reports (unidentifiable directions, tables).
     /// The default is `x0`, `x1`, ….
     fn param_name(&self, i: usize) -> String {

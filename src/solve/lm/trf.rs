@@ -31,6 +31,11 @@
 //! variables, the scale-free gradient test, the minimum-norm Gauss–Newton step on rank-deficient
 //! Jacobians (scipy stretches every such step to the trust radius), failed evaluations and
 //! failed Jacobians as rejected steps, the two-step cost test, and the polish.
+//!
+//! Evaluation: for problems whose Jacobian pass yields the residuals too
+//! ([`LeastSquaresProblem::speculative_jacobian`]), the first trial point of each iteration
+//! gets residuals and Jacobian in one pass; an accepted step (the common case) then needs no
+//! second evaluation. Later trials after a rejection evaluate the residuals only.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -646,6 +651,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
     let mut f_new = DVector::zeros(m);
     let mut f_aux = DVector::zeros(m);
     let mut jac_new = ev.new_jac();
+    let speculative = problem.speculative_jacobian();
 
     loop {
         let (mut v, dv) = coleman_li(&x, &g, &lb, &ub);
@@ -738,6 +744,9 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
         let mut cost_new = cost;
         let mut x_new = x.clone();
         let mut step_h_norm = 0.0;
+        // Whether `jac_new` holds the Jacobian at `x_new` (evaluated with the residuals).
+        let mut jac_ready = false;
+        let mut first_trial = true;
         while actual_reduction <= 0.0 && ev.nfev < settings.max_evaluations {
             let (p_hat, a) = solve_trust_region(&parts, delta, alpha);
             alpha = a;
@@ -771,7 +780,22 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
             make_strictly_feasible(&mut x_new, &lb, &ub, 0.0);
             step_h_norm = st.step_hat.norm();
             let step_norm_s = weighted_norm(&scale_inv, &st.step);
-            if !ev.residuals(&x_new, &mut f_new) {
+            // The first trial after an accepted step is usually accepted too: a problem whose
+            // Jacobian pass yields the residuals (bit for bit) at little extra cost gets both
+            // in one pass, so the accepted step needs no second evaluation. Later trials of
+            // the iteration (after a rejection) and other problems evaluate the residuals only.
+            // If the joint pass fails, the residuals alone decide, as without it.
+            jac_ready = false;
+            let speculate = first_trial && speculative;
+            first_trial = false;
+            let evaluated = if speculate {
+                ev.nfev += 1;
+                jac_ready = ev.jacobian(&x_new, Some(&mut f_new), &mut jac_new);
+                jac_ready || ev.residuals(&x_new, &mut f_new)
+            } else {
+                ev.residuals(&x_new, &mut f_new)
+            };
+            if !evaluated {
                 delta = 0.25 * step_h_norm;
                 if step_norm_s <= eps * (eps + x_scaled_norm) {
                     let msg = ev
@@ -832,7 +856,7 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
         }
 
         if actual_reduction > 0.0 {
-            if ev.jacobian(&x_new, None, &mut jac_new) {
+            if jac_ready || ev.jacobian(&x_new, None, &mut jac_new) {
                 x = x_new.clone();
                 std::mem::swap(&mut f, &mut f_new);
                 std::mem::swap(&mut jac, &mut jac_new);
