@@ -107,10 +107,70 @@ pub fn surface_reflectance<T: Real>(
         };
         return (T::cst(rs), T::cst(rp));
     }
+    if let Some(pair) = surface_reflectance_narrow(n_w, thickness_nm, n_sub, theta, lambda_nm) {
+        return pair;
+    }
     if thickness_nm.re() > 0.0 {
         return film_memo_dual(n_w, thickness_nm, n_sub, theta, lambda_nm);
     }
     surface_reflectance_of(n_w, thickness_nm, n_sub, theta, lambda_nm)
+}
+
+/// [`surface_reflectance_of`] for a four-direction [`Dual4`](crate::dualn::Dual4) pass whose
+/// inputs carry derivatives along at most two of the directions (a per-band fit's pass for
+/// σs, n_w, d, k_L: only n_w and d reach the film), computed in two-direction duals and
+/// widened back; `None` otherwise. Dual arithmetic works direction by direction, so the
+/// numbers are the same bits as the four-direction evaluation, for half its derivative work.
+fn surface_reflectance_narrow<T: Real>(
+    n_w: T,
+    thickness_nm: T,
+    n_sub: T,
+    theta: T,
+    lambda_nm: f64,
+) -> Option<(T, T)> {
+    use crate::dualn::{Dual4, DualN};
+    if std::mem::size_of::<T>() != std::mem::size_of::<Dual4>() {
+        return None;
+    }
+    let ins = [
+        n_w.lanes()?,
+        thickness_nm.lanes()?,
+        n_sub.lanes()?,
+        theta.lanes()?,
+    ];
+    // The lanes (1..=4 of `lanes()`) carried into the two narrow directions; 0 = idle.
+    let mut dirs = [0usize; 2];
+    let mut used = 0;
+    for k in 1..5 {
+        if ins.iter().any(|l| l[k] != 0.0) {
+            if used == 2 {
+                return None;
+            }
+            dirs[used] = k;
+            used += 1;
+        }
+    }
+    let narrow = |l: [f64; 5]| {
+        let lane = |j: usize| if dirs[j] == 0 { 0.0 } else { l[dirs[j]] };
+        DualN::<2>::new(l[0], [lane(0), lane(1)])
+    };
+    let (rs, rp) = surface_reflectance_of(
+        narrow(ins[0]),
+        narrow(ins[1]),
+        narrow(ins[2]),
+        narrow(ins[3]),
+        lambda_nm,
+    );
+    let widen = |x: DualN<2>| {
+        let mut l = [x.re, 0.0, 0.0, 0.0, 0.0];
+        for (j, &k) in dirs.iter().enumerate() {
+            if k != 0 {
+                l[k] = x.eps[j];
+            }
+        }
+        T::from_lanes(l)
+    };
+    Some((widen(rs)?, widen(rp)?))
 }
 
 /// The film pair with derivative parts, memoised like [`film_memo`] on the exact bits of every
@@ -1206,6 +1266,49 @@ mod tests {
             550.0,
         );
         assert!((d.0.re - rs).abs() < 1e-15 && (d.1.re - rp).abs() < 1e-15);
+    }
+
+    #[test]
+    fn surface_film_in_two_directions_gives_the_four_direction_bits() {
+        use crate::dualn::Dual4;
+        // Derivatives along zero, one, two (taken narrow) and three (taken wide) directions, in
+        // every position; films, the bare interface and a substrate below sin θ.
+        let dirs: [&[usize]; 7] = [&[], &[0], &[3], &[1, 2], &[0, 3], &[2, 0], &[0, 1, 2]];
+        for (t, used) in dirs.iter().enumerate() {
+            for (k, &(d, ns, th)) in [(403.0, 1.415, 0.3), (0.0, 1.415, 1.1), (150.0, 0.9, 1.2)]
+                .iter()
+                .enumerate()
+            {
+                let mut e = [[0.0; 4]; 4];
+                for (j, &dir) in used.iter().enumerate() {
+                    e[j % 4][dir] = 1.0 + j as f64; // input j % 4 varies along `dir`
+                }
+                e[1][used.first().copied().unwrap_or(0)] *= (k % 2) as f64;
+                let nw = Dual4::new(1.5, e[0]);
+                let dd = Dual4::new(d, if d > 0.0 { e[1] } else { [0.0; 4] });
+                let nsd = Dual4::new(ns, e[2]);
+                let thd = Dual4::new(th, e[3]);
+                let got = surface_reflectance(nw, dd, nsd, thd, 550.0);
+                let want = surface_reflectance_of(nw, dd, nsd, thd, 550.0);
+                // Bits, with −0 and +0 one (a constant direction's derivative is ±0).
+                let bits = |a: Dual4| (a.re.to_bits(), a.eps.map(|e| (e + 0.0).to_bits()));
+                assert_eq!(
+                    (bits(got.0), bits(got.1)),
+                    (bits(want.0), bits(want.1)),
+                    "case {t}/{k}"
+                );
+            }
+        }
+        // Two directions take the narrow path (three do not).
+        let two = Dual4::new(1.5, [0.0, 1.0, 0.0, 0.0]);
+        let d = Dual4::new(400.0, [0.0, 0.0, 0.0, 1.0]);
+        assert!(
+            surface_reflectance_narrow(two, d, Dual4::cst(1.4), Dual4::cst(0.3), 550.0).is_some()
+        );
+        let three = Dual4::new(1.5, [1.0, 1.0, 0.0, 0.0]);
+        assert!(
+            surface_reflectance_narrow(three, d, Dual4::cst(1.4), Dual4::cst(0.3), 550.0).is_none()
+        );
     }
 
     #[test]
