@@ -940,6 +940,12 @@ impl LeastSquaresProblem for LeafProblem<'_> {
         }
         Ok(())
     }
+    /// The Jacobian pass computes R and T with their derivatives (the same values as
+    /// [`Bands::model`] to rounding: test `leaf_problem_jacobian_residuals_are_the_residuals`)
+    /// at about twice a residual pass's cost, so the solver may take it at a trial point.
+    fn speculative_jacobian(&self) -> bool {
+        true
+    }
     fn jacobian(&self, x: &[f64], res: &mut [f64], jac: &mut [f64]) -> Result<(), EvalError> {
         self.jacobian_rows(x, res, jac)?;
         if self.merit {

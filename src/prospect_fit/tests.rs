@@ -702,3 +702,56 @@ fn posterior_study_recovers_simulated_leaves_and_tables_them() {
     assert!(text.contains("every published bar is met"), "{text}");
     assert_eq!(ap::posterior_summary_csv(&study).lines().count(), 3);
 }
+
+/// The LM solver takes the residuals of a Jacobian pass at a trial point in place of a residual
+/// pass (`speculative_jacobian`): both forms (fixed weights and the merit), full range with the
+/// spectrum path and a window of fractional bands, must agree to rounding.
+#[test]
+fn leaf_problem_jacobian_residuals_are_the_residuals() {
+    use crate::solve::lm::LeastSquaresProblem;
+    let truth = ProspectParams {
+        n: 1.6,
+        cab: 45.0,
+        car: 9.0,
+        anth: 0.5,
+        cbrown: 0.0,
+        cw: 0.012,
+        cm: 0.006,
+        alpha_deg: 40.0,
+    };
+    let mut shifted = simulate(&truth, 400, 2500, 0.004, 3);
+    for p in shifted.reflectance.iter_mut().take(50) {
+        p.0 += 0.5;
+    }
+    for (spectra, lo, hi) in [
+        (simulate(&truth, 400, 2500, 0.004, 3), 400.0, 2500.0),
+        (shifted, 400.0, 460.0),
+    ] {
+        let bands = build_bands(&spectra, lo, hi, 40.0).unwrap();
+        let free = [0usize, 1, 2, 3, 5, 6];
+        let mut base = truth.to_array();
+        base[1] = 30.0;
+        for merit in [false, true] {
+            let prob = LeafProblem {
+                bands: &bands,
+                free: &free,
+                base,
+                w: [1.0, 0.7],
+                merit,
+            };
+            assert!(prob.speculative_jacobian());
+            let x: Vec<f64> = free.iter().map(|&i| base[i] * 1.1).collect();
+            let m = prob.n_residuals();
+            let (mut r, mut rj, mut j) = (vec![0.0; m], vec![0.0; m], vec![0.0; m * free.len()]);
+            prob.residuals(&x, &mut r).unwrap();
+            prob.jacobian(&x, &mut rj, &mut j).unwrap();
+            let scale = r.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            for (i, (a, b)) in rj.iter().zip(&r).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-12 * scale,
+                    "window {lo}-{hi}, merit {merit}: residual {i}: {a} vs {b}"
+                );
+            }
+        }
+    }
+}
