@@ -1253,3 +1253,125 @@ fn sparse_jacobian_path_matches_the_dense_one() {
         assert_eq!(p.value, q.value);
     }
 }
+
+/// `P` with [`LeastSquaresProblem::speculative_jacobian`] set as given (everything else
+/// delegated), and optionally a Jacobian that fails where `x[0] > jac_fails_above` while the
+/// residuals stay fine.
+struct Speculating<'a, P> {
+    inner: &'a P,
+    speculate: bool,
+    jac_fails_above: f64,
+}
+
+impl<P: LeastSquaresProblem> LeastSquaresProblem for Speculating<'_, P> {
+    fn n_params(&self) -> usize {
+        self.inner.n_params()
+    }
+    fn n_residuals(&self) -> usize {
+        self.inner.n_residuals()
+    }
+    fn residuals(&self, x: &[f64], r: &mut [f64]) -> Result<(), EvalError> {
+        self.inner.residuals(x, r)
+    }
+    fn jacobian(&self, x: &[f64], r: &mut [f64], j: &mut [f64]) -> Result<(), EvalError> {
+        self.inner.jacobian(x, r, j)?;
+        if x[0] > self.jac_fails_above {
+            j[0] = f64::NAN;
+        }
+        Ok(())
+    }
+    fn speculative_jacobian(&self) -> bool {
+        self.speculate
+    }
+}
+
+/// Evaluating the Jacobian with the residuals at the first trial point of an iteration changes
+/// nothing but the number of Jacobian evaluations: the same iterates, residual evaluations,
+/// failure records and termination, on smooth problems, on one whose residuals fail in a
+/// region (error and NaN), and on one whose Jacobian alone fails there.
+#[test]
+fn lm_speculative_jacobian_changes_only_the_jacobian_count() {
+    let rosen = Rosenbrock { n: 2 };
+    let fail_err = FailingDecay::new(false);
+    let fail_nan = FailingDecay::new(true);
+    let wells = TwoWells;
+    let mut cases: Vec<(&str, Box<dyn Fn(bool) -> LmReport>)> = Vec::new();
+    cases.push((
+        "rosenbrock",
+        Box::new(|s| {
+            let p = Speculating {
+                inner: &rosen,
+                speculate: s,
+                jac_fails_above: f64::INFINITY,
+            };
+            solve(&p, &[-1.2, 1.0], &unbounded(2), &defaults()).unwrap()
+        }),
+    ));
+    cases.push((
+        "rosenbrock, Jacobian fails at x > 0.5",
+        Box::new(|s| {
+            let p = Speculating {
+                inner: &rosen,
+                speculate: s,
+                jac_fails_above: 0.5,
+            };
+            solve(&p, &[-1.2, 1.0], &unbounded(2), &defaults()).unwrap()
+        }),
+    ));
+    cases.push((
+        "failing decay (error)",
+        Box::new(|s| {
+            let p = Speculating {
+                inner: &fail_err,
+                speculate: s,
+                jac_fails_above: f64::INFINITY,
+            };
+            solve(&p, &[1.0, 5.0], &unbounded(2), &defaults()).unwrap()
+        }),
+    ));
+    cases.push((
+        "failing decay (NaN)",
+        Box::new(|s| {
+            let p = Speculating {
+                inner: &fail_nan,
+                speculate: s,
+                jac_fails_above: f64::INFINITY,
+            };
+            solve(&p, &[1.0, 5.0], &unbounded(2), &defaults()).unwrap()
+        }),
+    ));
+    cases.push((
+        "two wells",
+        Box::new(|s| {
+            let p = Speculating {
+                inner: &wells,
+                speculate: s,
+                jac_fails_above: f64::INFINITY,
+            };
+            solve(&p, &[-0.3, 0.0], &unbounded(2), &defaults()).unwrap()
+        }),
+    ));
+    for (name, f) in &cases {
+        let (plain, spec) = (f(false), f(true));
+        let xs = |r: &LmReport| {
+            r.params
+                .iter()
+                .map(|p| p.value.to_bits())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(xs(&spec), xs(&plain), "{name}: iterates");
+        assert_eq!(spec.chi2.to_bits(), plain.chi2.to_bits(), "{name}");
+        assert_eq!(spec.nfev, plain.nfev, "{name}: residual evaluations");
+        assert_eq!(spec.iterations, plain.iterations, "{name}");
+        assert_eq!(
+            spec.n_failed_evaluations, plain.n_failed_evaluations,
+            "{name}"
+        );
+        assert_eq!(
+            format!("{:?}", spec.termination),
+            format!("{:?}", plain.termination),
+            "{name}"
+        );
+        assert!(spec.njev >= plain.njev, "{name}");
+    }
+}

@@ -781,17 +781,28 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
             step_h_norm = st.step_hat.norm();
             let step_norm_s = weighted_norm(&scale_inv, &st.step);
             // The first trial after an accepted step is usually accepted too: a problem whose
-            // Jacobian pass yields the residuals (bit for bit) at little extra cost gets both
-            // in one pass, so the accepted step needs no second evaluation. Later trials of
-            // the iteration (after a rejection) and other problems evaluate the residuals only.
-            // If the joint pass fails, the residuals alone decide, as without it.
+            // Jacobian pass yields the residuals at little extra cost gets both in one pass, so
+            // the accepted step needs no second evaluation. Later trials of the iteration
+            // (after a rejection) and other problems evaluate the residuals only. If the joint
+            // pass fails, it is as if it had not been tried (it counts as a Jacobian
+            // evaluation only) and the residuals alone decide, so evaluation counts, failure
+            // records and iterates are those of the plain path.
             jac_ready = false;
             let speculate = first_trial && speculative;
             first_trial = false;
             let evaluated = if speculate {
+                let (failed, last) = (ev.n_failed, ev.last_error.take());
                 ev.nfev += 1;
                 jac_ready = ev.jacobian(&x_new, Some(&mut f_new), &mut jac_new);
-                jac_ready || ev.residuals(&x_new, &mut f_new)
+                if jac_ready {
+                    ev.last_error = last;
+                    true
+                } else {
+                    ev.nfev -= 1;
+                    ev.n_failed = failed;
+                    ev.last_error = last;
+                    ev.residuals(&x_new, &mut f_new)
+                }
             } else {
                 ev.residuals(&x_new, &mut f_new)
             };
