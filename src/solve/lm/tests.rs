@@ -1295,7 +1295,8 @@ fn lm_speculative_jacobian_changes_only_the_jacobian_count() {
     let fail_err = FailingDecay::new(false);
     let fail_nan = FailingDecay::new(true);
     let wells = TwoWells;
-    let mut cases: Vec<(&str, Box<dyn Fn(bool) -> LmReport>)> = Vec::new();
+    type Case<'a> = (&'static str, Box<dyn Fn(bool) -> LmReport + 'a>);
+    let mut cases: Vec<Case> = Vec::new();
     cases.push((
         "rosenbrock",
         Box::new(|s| {
