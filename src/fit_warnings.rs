@@ -8,6 +8,7 @@
 //! | `nw_kl_correlated` | `n_w` and a per-band `k_l` both free with \|ρ\| > [`STRONG_RHO`] | near Brewster the specular p channel vanishes and n_w trades off against the diffuse level |
 //! | `at_bound` | a parameter ended on a bound | the error bar is one-sided there |
 //! | `unidentifiable_direction` | a singular direction of the scaled Jacobian not involving lc | the data cannot tell those parameters apart |
+//! | `specular_lost` | `sigma_nm` free in a mirror-geometry model and the coherent fraction A = exp(−(4π cos θi σrel/λ)²) below [`SPECULAR_LOST_A`] at every observation | the specular term is gone: any larger σs fits the same (a plateau), so σs is only bounded below — a fit that started too rough, or data without a specular peak |
 //! | `poor_fit` | χ²/dof > 1 + 5·√(2/dof) for the given σ | a local optimum (thick films make n_w and d order-ambiguous, SPEC §7) or a wrong model/noise |
 //! | `ct_ghs_equivalent` | a `leaf_brf_ghs` fit (bare wax) or `leaf_brf_ct` fit whose refit with the other lobe model on the same data is less than [`LOBE_DCHI2`] worse (σs ↔ slope by m = 2σs/lc) | the data do not constrain the lobe's shape — measured only where the plan misses the specular lobe (backscatter azimuths, σs ≲ 20 nm); where the lobe is sampled GHS and Cook–Torrance differ at every roughness (`validation/stability/README.md` item 6) |
 //!
@@ -32,6 +33,12 @@ pub const UNIDENTIFIABLE: &str = "unidentifiable_direction";
 
 /// χ²/dof far above 1 for the given σ.
 pub const POOR_FIT: &str = "poor_fit";
+/// The coherent specular term vanished at every observation (σs on its plateau).
+pub const SPECULAR_LOST: &str = "specular_lost";
+/// Largest coherent fraction A over the observations below which `specular_lost` is raised: the
+/// specular part is then below 1e-4 of its smooth-surface value everywhere, under any realistic
+/// noise.
+pub const SPECULAR_LOST_A: f64 = 1e-4;
 /// The other lobe model (GHS ↔ Cook–Torrance) fits the same BRF data as well.
 pub const CT_GHS_EQUIVALENT: &str = "ct_ghs_equivalent";
 
@@ -160,6 +167,9 @@ pub fn diagnose(prob: &FitProblem, rep: &LmReport) -> Vec<FitWarning> {
         }
     }
     if let Some(w) = thickness_check(prob, rep) {
+        out.push(w);
+    }
+    if let Some(w) = specular_lost(prob, rep) {
         out.push(w);
     }
     if let Some(w) = poor_fit(prob, rep) {
@@ -299,6 +309,47 @@ fn lobe_check(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
              direction (φ near 180°, θr near θi)"
         ),
         params: vec![if ghs_fit { "sigma_nm" } else { "slope" }.into()],
+    })
+}
+
+/// `specular_lost`: σs free in a mirror-geometry model (no θr input) with σs and lc, and the
+/// coherent fraction A (SPEC §4, T31) below [`SPECULAR_LOST_A`] at every observation.
+fn specular_lost(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
+    use cuticle_models::model::Input;
+    let model = prob.model();
+    if model.inputs().contains(&Input::ThetaR) {
+        return None;
+    }
+    let names = prob.names();
+    let sigma = rep.x[names.iter().position(|n| n == "sigma_nm")?];
+    let lc = match names.iter().position(|n| n == "lc_nm") {
+        Some(i) => rep.x[i],
+        None => match prob.roles()[FitProblem::param_index(model.as_ref(), "lc_nm")?] {
+            Role::Fixed(v) => v,
+            _ => return None,
+        },
+    };
+    let a_max = prob
+        .observations()
+        .iter()
+        .map(|o| {
+            let (th, lam) = (o.geom.theta_i, o.geom.wavelength_nm);
+            let srel = cuticle_models::roughness::sigma_rel(sigma, lc, th, lam);
+            (-(4.0 * std::f64::consts::PI * th.cos() * srel / lam).powi(2)).exp()
+        })
+        .fold(0.0f64, f64::max);
+    if !(a_max < SPECULAR_LOST_A) {
+        return None;
+    }
+    Some(FitWarning {
+        code: SPECULAR_LOST,
+        message: format!(
+            "σs = {sigma:.1} nm leaves no coherent specular reflection at any measured \
+             geometry (largest coherent fraction A = {a_max:.1e}): every larger σs fits the \
+             same, so σs is only bounded below here; if the data show a specular peak the fit \
+             started too rough — refit with a smaller start (e.g. --start sigma_nm=50)"
+        ),
+        params: vec!["sigma_nm".into()],
     })
 }
 
@@ -699,6 +750,34 @@ mod tests {
         spec.start.push(("n_w".into(), 1.45));
         let f = fit(obs, &spec);
         assert!(!has(&f, NW_KL_CORRELATED), "{}", show(&f));
+    }
+
+    #[test]
+    fn warning_specular_lost_on_the_rough_plateau_and_not_near_the_truth() {
+        // The live-fit test's small plan: 5 angles × 3 bands, s and p.
+        let b = [("sigma_nm", 1.0, 2000.0)];
+        let (obs, mut spec) = setup_at(
+            &[("sigma_nm", 70.0)],
+            &[460.0, 550.0, 660.0],
+            &[9.0, 18.0, 27.0, 36.0, 45.0],
+            &["brf_s", "brf_p"],
+            0.02,
+            &["sigma_nm"],
+            &b,
+        );
+        let f = fit(obs.clone(), &spec);
+        assert!(!has(&f, SPECULAR_LOST), "{}", show(&f));
+        // Started far too rough: LM stays where the specular term is gone.
+        spec.start.push(("sigma_nm".into(), 1500.0));
+        let f = fit(obs, &spec);
+        let w = f
+            .coded_warnings
+            .iter()
+            .find(|w| w.code == SPECULAR_LOST)
+            .unwrap_or_else(|| panic!("{}", show(&f)));
+        assert!(w.message.contains("--start sigma_nm"), "{}", w.message);
+        let sig = f.params.iter().find(|p| p.name == "sigma_nm").unwrap();
+        assert!(sig.value > 500.0, "{}", show(&f));
     }
 
     #[test]
