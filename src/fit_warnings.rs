@@ -329,6 +329,10 @@ fn specular_lost(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
             _ => return None,
         },
     };
+    if !(sigma.is_finite() && lc.is_finite()) || prob.observations().is_empty() {
+        return None;
+    }
+    // f64::max skips NaN (a geometry the formula cannot take): A is judged where it is defined.
     let a_max = prob
         .observations()
         .iter()
@@ -338,7 +342,7 @@ fn specular_lost(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
             (-(4.0 * std::f64::consts::PI * th.cos() * srel / lam).powi(2)).exp()
         })
         .fold(0.0f64, f64::max);
-    if !(a_max < SPECULAR_LOST_A) {
+    if a_max >= SPECULAR_LOST_A {
         return None;
     }
     Some(FitWarning {
