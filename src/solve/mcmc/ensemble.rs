@@ -200,6 +200,52 @@ pub struct Chain {
     log_probs: Vec<f64>,
 }
 
+/// Map the unused capacity of `v` (a chain's reserved storage) from a background thread
+/// (Linux `madvise(MADV_POPULATE_WRITE)`, kernel ≥ 5.14; nothing happens elsewhere, on a
+/// failure, or with one CPU). A long chain is hundreds of MB written once, front to back; the
+/// first write to each 4 KiB page costs a page fault and the kernel's zeroing of the page,
+/// ~40 ns per stored walker step of the 10-D Gaussian cross-check (30 % of the step). Done
+/// ahead on an idle core, that work no longer stalls the sampler; pages it has not reached yet
+/// fault as before. Only for reservations of at least 16 MiB.
+fn prefault_in_background(v: &mut Vec<f64>) {
+    #[cfg(target_os = "linux")]
+    {
+        const PAGE: usize = 4096;
+        let spare = v.spare_capacity_mut();
+        let bytes = std::mem::size_of_val(spare);
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if bytes < (16 << 20) || cores < 2 {
+            return;
+        }
+        let start = (spare.as_mut_ptr() as usize).next_multiple_of(PAGE);
+        let end = (spare.as_mut_ptr() as usize + bytes) / PAGE * PAGE;
+        if end <= start {
+            return;
+        }
+        // The thread holds only the address range, never a reference into `v`.
+        let spawned = std::thread::Builder::new()
+            .name("chain-prefault".into())
+            .spawn(move || {
+                // SAFETY: MADV_POPULATE_WRITE only maps pages (as a write fault would) and never
+                // reads or changes their contents, so it cannot race with the sampler's writes
+                // in the sense of the memory model; the kernel serializes it with the faults of
+                // the writing thread. Should the range be freed meanwhile (the chain dropped or
+                // grown), madvise fails on the unmapped part or maps pages of the allocator's,
+                // again without touching any contents.
+                unsafe {
+                    libc::madvise(
+                        start as *mut libc::c_void,
+                        end - start,
+                        libc::MADV_POPULATE_WRITE,
+                    );
+                }
+            });
+        drop(spawned);
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = v;
+}
+
 impl Chain {
     pub(crate) fn new(n_walkers: usize, dim: usize, start_step: u64) -> Self {
         Self {
@@ -218,6 +264,8 @@ impl Chain {
     pub(crate) fn reserve_steps(&mut self, n_steps: usize) {
         self.positions.reserve(n_steps * self.n_walkers * self.dim);
         self.log_probs.reserve(n_steps * self.n_walkers);
+        prefault_in_background(&mut self.positions);
+        prefault_in_background(&mut self.log_probs);
     }
     pub(crate) fn truncate_steps(&mut self, n_steps: usize) {
         self.positions.truncate(n_steps * self.n_walkers * self.dim);

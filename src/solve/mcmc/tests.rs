@@ -942,3 +942,37 @@ fn measure_overhead_and_ess_per_second() {
         );
     }
 }
+
+/// A reservation large enough to be mapped ahead by the background thread
+/// (`prefault_in_background`, 16 MiB and up): values written while it runs read back intact,
+/// step by step.
+#[test]
+fn chain_reserved_storage_mapped_ahead_keeps_every_value() {
+    let (walkers, dim, steps) = (64, 16, 5000); // 41 MB of positions
+    let mut c = super::ensemble::Chain::new(walkers, dim, 0);
+    c.reserve_steps(steps);
+    let value = |s: usize, k: usize| (s * 7919 + k) as f64 * 0.5;
+    let mut pos = vec![0.0; walkers * dim];
+    let mut lp = vec![0.0; walkers];
+    for s in 0..steps {
+        for (k, p) in pos.iter_mut().enumerate() {
+            *p = value(s, k);
+        }
+        for (k, l) in lp.iter_mut().enumerate() {
+            *l = -value(s, k);
+        }
+        c.push(&pos, &lp);
+    }
+    assert_eq!(c.n_steps(), steps);
+    let all = c.chain(0, 1, false).unwrap();
+    let all = all.as_slice();
+    for s in (0..steps).step_by(97).chain([steps - 1]) {
+        for k in 0..walkers * dim {
+            assert_eq!(
+                all[s * walkers * dim + k],
+                value(s, k),
+                "step {s}, entry {k}"
+            );
+        }
+    }
+}
