@@ -942,7 +942,8 @@ impl LeastSquaresProblem for LeafProblem<'_> {
     }
     /// The Jacobian pass computes R and T with their derivatives (the same values as
     /// [`Bands::model`] to rounding: test `leaf_problem_jacobian_residuals_are_the_residuals`)
-    /// at about twice a residual pass's cost, so the solver may take it at a trial point.
+    /// in one pass over the bands, so the solver may take it at a trial point (one-leaf inversion
+    /// 1.71 → 1.56 ms with it).
     fn speculative_jacobian(&self) -> bool {
         true
     }
