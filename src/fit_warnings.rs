@@ -70,6 +70,20 @@ pub struct FitWarning {
     pub params: Vec<String>,
 }
 
+/// The value of scalar model parameter `name` at the report's point: fitted (free) or held
+/// (fixed); `None` when the model lacks it or it is per band or tied.
+fn scalar_value(prob: &FitProblem, rep: &LmReport, name: &str) -> Option<f64> {
+    match prob.roles()[FitProblem::param_index(prob.model().as_ref(), name)?] {
+        Role::Fixed(v) => Some(v),
+        Role::Free(_) => prob
+            .names()
+            .iter()
+            .position(|m| m == name)
+            .map(|i| rep.x[i]),
+        _ => None,
+    }
+}
+
 /// The coded warnings of an LM report `rep` on `prob` (`rep.x` is the point judged).
 pub fn diagnose(prob: &FitProblem, rep: &LmReport) -> Vec<FitWarning> {
     let mut out = Vec::new();
@@ -205,13 +219,7 @@ fn lobe_check(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
             .position(|s| s.name == n)
             .map(|k| prob.roles()[k])
     };
-    let scalar = |n: &str| -> Option<f64> {
-        match role_of(n)? {
-            Role::Fixed(v) => Some(v),
-            Role::Free(_) => names.iter().position(|m| m == n).map(|i| rep.x[i]),
-            _ => None,
-        }
-    };
+    let scalar = |n: &str| scalar_value(prob, rep, n);
     if ghs_fit && scalar("thickness_nm") != Some(0.0) {
         return None;
     }
@@ -316,19 +324,16 @@ fn lobe_check(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
 /// coherent fraction A (SPEC §4, T31) below [`SPECULAR_LOST_A`] at every observation.
 fn specular_lost(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
     use cuticle_models::model::Input;
-    let model = prob.model();
-    if model.inputs().contains(&Input::ThetaR) {
+    use cuticle_models::roughness;
+    if prob.model().inputs().contains(&Input::ThetaR) {
         return None;
     }
-    let names = prob.names();
-    let sigma = rep.x[names.iter().position(|n| n == "sigma_nm")?];
-    let lc = match names.iter().position(|n| n == "lc_nm") {
-        Some(i) => rep.x[i],
-        None => match prob.roles()[FitProblem::param_index(model.as_ref(), "lc_nm")?] {
-            Role::Fixed(v) => v,
-            _ => return None,
-        },
-    };
+    let free = |n: &str| prob.names().iter().any(|m| m == n);
+    if !free("sigma_nm") {
+        return None;
+    }
+    let sigma = scalar_value(prob, rep, "sigma_nm")?;
+    let lc = scalar_value(prob, rep, "lc_nm")?;
     if !(sigma.is_finite() && lc.is_finite()) || prob.observations().is_empty() {
         return None;
     }
@@ -338,8 +343,8 @@ fn specular_lost(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
         .iter()
         .map(|o| {
             let (th, lam) = (o.geom.theta_i, o.geom.wavelength_nm);
-            let srel = cuticle_models::roughness::sigma_rel(sigma, lc, th, lam);
-            (-(4.0 * std::f64::consts::PI * th.cos() * srel / lam).powi(2)).exp()
+            let srel = roughness::sigma_rel(sigma, lc, th, lam);
+            roughness::specular_fraction(srel, th, lam)
         })
         .fold(0.0f64, f64::max);
     if a_max >= SPECULAR_LOST_A {
@@ -366,17 +371,8 @@ fn poor_fit(prob: &FitProblem, rep: &LmReport) -> Option<FitWarning> {
         return None;
     }
     let names = prob.names();
-    let model = prob.model();
     // The film thickness, fitted or held.
-    let d = match names.iter().position(|n| n == "thickness_nm") {
-        Some(i) => Some(rep.x[i]),
-        None => FitProblem::param_index(model.as_ref(), "thickness_nm").and_then(|k| {
-            match prob.roles()[k] {
-                crate::problem::Role::Fixed(v) => Some(v),
-                _ => None,
-            }
-        }),
-    };
+    let d = scalar_value(prob, rep, "thickness_nm");
     let lam = prob.bands().iter().copied().fold(f64::INFINITY, f64::min);
     let hint = match d {
         Some(d) if d > 0.0 && names.iter().any(|n| n == "n_w") => format!(

@@ -211,16 +211,15 @@ impl<O: AcquireObserver> LiveFit<O> {
         obs: Vec<crate::problem::Observation>,
         complete: bool,
     ) -> Result<FitSummary, String> {
-        let cold =
-            || fit_lm(self.model.clone(), obs.clone(), &self.spec).map_err(|e| e.to_string());
-        let Some(spec) = self.warm_spec() else {
-            return cold();
+        let fit =
+            |obs, spec: &FitSpec| fit_lm(self.model.clone(), obs, spec).map_err(|e| e.to_string());
+        let Some(warm_spec) = self.warm_spec() else {
+            return fit(obs, &self.spec);
         };
-        let warm = fit_lm(self.model.clone(), obs.clone(), &spec).map_err(|e| e.to_string());
         if !complete {
-            return warm;
+            return fit(obs, &warm_spec);
         }
-        match (warm, cold()) {
+        match (fit(obs.clone(), &warm_spec), fit(obs, &self.spec)) {
             (Ok(w), Ok(c)) => {
                 // Prefer the converged one; among equals, the lower χ².
                 let better_cold =

@@ -1291,69 +1291,16 @@ impl<P: LeastSquaresProblem> LeastSquaresProblem for Speculating<'_, P> {
 /// region (error and NaN), and on one whose Jacobian alone fails there.
 #[test]
 fn lm_speculative_jacobian_changes_only_the_jacobian_count() {
-    let rosen = Rosenbrock { n: 2 };
-    let fail_err = FailingDecay::new(false);
-    let fail_nan = FailingDecay::new(true);
-    let wells = TwoWells;
-    type Case<'a> = (&'static str, Box<dyn Fn(bool) -> LmReport + 'a>);
-    let mut cases: Vec<Case> = Vec::new();
-    cases.push((
-        "rosenbrock",
-        Box::new(|s| {
+    fn check<P: LeastSquaresProblem>(name: &str, inner: &P, x0: &[f64], jac_fails_above: f64) {
+        let run = |speculate| {
             let p = Speculating {
-                inner: &rosen,
-                speculate: s,
-                jac_fails_above: f64::INFINITY,
+                inner,
+                speculate,
+                jac_fails_above,
             };
-            solve(&p, &[-1.2, 1.0], &unbounded(2), &defaults()).unwrap()
-        }),
-    ));
-    cases.push((
-        "rosenbrock, Jacobian fails at x > 0.5",
-        Box::new(|s| {
-            let p = Speculating {
-                inner: &rosen,
-                speculate: s,
-                jac_fails_above: 0.5,
-            };
-            solve(&p, &[-1.2, 1.0], &unbounded(2), &defaults()).unwrap()
-        }),
-    ));
-    cases.push((
-        "failing decay (error)",
-        Box::new(|s| {
-            let p = Speculating {
-                inner: &fail_err,
-                speculate: s,
-                jac_fails_above: f64::INFINITY,
-            };
-            solve(&p, &[1.0, 5.0], &unbounded(2), &defaults()).unwrap()
-        }),
-    ));
-    cases.push((
-        "failing decay (NaN)",
-        Box::new(|s| {
-            let p = Speculating {
-                inner: &fail_nan,
-                speculate: s,
-                jac_fails_above: f64::INFINITY,
-            };
-            solve(&p, &[1.0, 5.0], &unbounded(2), &defaults()).unwrap()
-        }),
-    ));
-    cases.push((
-        "two wells",
-        Box::new(|s| {
-            let p = Speculating {
-                inner: &wells,
-                speculate: s,
-                jac_fails_above: f64::INFINITY,
-            };
-            solve(&p, &[-0.3, 0.0], &unbounded(2), &defaults()).unwrap()
-        }),
-    ));
-    for (name, f) in &cases {
-        let (plain, spec) = (f(false), f(true));
+            solve(&p, x0, &unbounded(x0.len()), &defaults()).unwrap()
+        };
+        let (plain, spec) = (run(false), run(true));
         let xs = |r: &LmReport| {
             r.params
                 .iter()
@@ -1375,4 +1322,25 @@ fn lm_speculative_jacobian_changes_only_the_jacobian_count() {
         );
         assert!(spec.njev >= plain.njev, "{name}");
     }
+    let rosen = Rosenbrock { n: 2 };
+    check("rosenbrock", &rosen, &[-1.2, 1.0], f64::INFINITY);
+    check(
+        "rosenbrock, Jacobian fails at x > 0.5",
+        &rosen,
+        &[-1.2, 1.0],
+        0.5,
+    );
+    check(
+        "failing decay (error)",
+        &FailingDecay::new(false),
+        &[1.0, 5.0],
+        f64::INFINITY,
+    );
+    check(
+        "failing decay (NaN)",
+        &FailingDecay::new(true),
+        &[1.0, 5.0],
+        f64::INFINITY,
+    );
+    check("two wells", &TwoWells, &[-0.3, 0.0], f64::INFINITY);
 }

@@ -790,22 +790,17 @@ pub fn solve<P: LeastSquaresProblem + ?Sized>(
             jac_ready = false;
             let speculate = first_trial && speculative;
             first_trial = false;
-            let evaluated = if speculate {
+            if speculate {
                 let (failed, last) = (ev.n_failed, ev.last_error.take());
-                ev.nfev += 1;
                 jac_ready = ev.jacobian(&x_new, Some(&mut f_new), &mut jac_new);
+                ev.last_error = last;
                 if jac_ready {
-                    ev.last_error = last;
-                    true
+                    ev.nfev += 1;
                 } else {
-                    ev.nfev -= 1;
                     ev.n_failed = failed;
-                    ev.last_error = last;
-                    ev.residuals(&x_new, &mut f_new)
                 }
-            } else {
-                ev.residuals(&x_new, &mut f_new)
-            };
+            }
+            let evaluated = jac_ready || ev.residuals(&x_new, &mut f_new);
             if !evaluated {
                 delta = 0.25 * step_h_norm;
                 if step_norm_s <= eps * (eps + x_scaled_norm) {
